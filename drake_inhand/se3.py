@@ -1,0 +1,72 @@
+"""Rotations and poses on the manifold, numpy only.
+
+Perturbation convention of the whole project (DESIGN.md 3): a 6-vector ``δx = [δp; δθ]``
+acts on a pose X_PO = (R, p) as ``p ← p + δp``, ``R ← Exp(δθ) R``, with δθ expressed in P.
+``retract`` applies it, ``local`` is its inverse. Quaternions and Euler angles are never
+added or subtracted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """(3, 3) matrix [w]× with [w]× v = w × v."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
+    angle = float(np.linalg.norm(w))
+    K = skew(w)
+    if angle < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return (np.eye(3) + np.sin(angle) / angle * K
+            + (1.0 - np.cos(angle)) / angle**2 * K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of R, the inverse of exp_so3 for angles below π."""
+    cos_angle = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos_angle))
+    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * vee
+    if np.pi - angle < 1e-4:
+        # Near π the antisymmetric part vanishes; take the axis from the symmetric part.
+        B = (R + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
+        k = int(np.argmax(axis))
+        axis = B[k] / axis[k]
+        axis /= np.linalg.norm(axis)
+        if vee @ axis < 0:
+            axis = -axis
+        return angle * axis
+    return angle / (2.0 * np.sin(angle)) * vee
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle (rad) of the rotation R."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def retract(X: RigidTransform, delta: np.ndarray) -> RigidTransform:
+    """X ⊕ δx: translation added in P, rotation Exp(δθ) applied on the left."""
+    delta = np.asarray(delta, dtype=float)
+    R = exp_so3(delta[3:]) @ X.rotation().matrix()
+    return RigidTransform(RotationMatrix(orthonormalize(R)), X.translation() + delta[:3])
+
+
+def local(X: RigidTransform, Y: RigidTransform) -> np.ndarray:
+    """δx with retract(X, δx) = Y."""
+    dR = Y.rotation().matrix() @ X.rotation().matrix().T
+    return np.concatenate([Y.translation() - X.translation(), log_so3(dR)])
+
+
+def orthonormalize(R: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix (SVD projection), against round-off drift."""
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt

@@ -1,0 +1,217 @@
+"""The simulated diagram: hand + object plant, grasp script, impedance control, sensors, truth.
+
+```
+TrajectorySource(grasp script) -> plant PD actuators (joint impedance, SAP)
+plant -> JointSensorModel -> measured q, v, tau
+plant -> GroundTruthSampler -> X_PO, in_contact
+ObjectSupport -> plant applied spatial force (until the grasp has closed)
+```
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import (
+    AddModel,
+    AddWeld,
+    ModelDirective,
+    ModelDirectives,
+    Parser,
+    ProcessModelDirectives,
+)
+from pydrake.multibody.plant import AddMultibodyPlant
+from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import (
+    Demultiplexer,
+    LogVectorOutput,
+    MatrixGain,
+    TrajectorySource,
+)
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_inhand import models
+from drake_inhand.scenario import Scenario, ScenarioError
+from drake_inhand.sensors import JointSensorModel
+from drake_inhand.support import ObjectSupport
+from drake_inhand.truth import GroundTruthSampler
+
+HAND = "hand"
+OBJECT = "object"
+
+
+def hand_directives(scenario: Scenario, X_WP: RigidTransform, X_WO: RigidTransform):
+    """Model directives: the hand welded at ``X_WP``, the object free at ``X_WO``."""
+    from pydrake.common.schema import Transform
+
+    hand, obj = scenario.hand, scenario.object
+    return ModelDirectives(directives=[
+        ModelDirective(add_model=AddModel(file=hand.model, name=HAND)),
+        ModelDirective(add_weld=AddWeld(
+            parent="world", child=f"{HAND}::{hand.palm_body}", X_PC=Transform(X_WP))),
+        ModelDirective(add_model=AddModel(
+            file=obj.model, name=OBJECT,
+            default_free_body_pose={obj.body: Transform(X_WO)})),
+    ])
+
+
+def hand_joints(plant, hand_instance) -> list:
+    """The hand's revolute joints in position order: the measured joints."""
+    joints = [plant.get_joint(index) for index in plant.GetJointIndices(hand_instance)]
+    joints = [joint for joint in joints if isinstance(joint, RevoluteJoint)]
+    return sorted(joints, key=lambda joint: joint.position_start())
+
+
+def collision_bodies(plant, scene_graph, instance) -> list:
+    """Bodies of ``instance`` that carry collision geometry (the links that can touch)."""
+    inspector = scene_graph.model_inspector()
+    bodies = [plant.get_body(index) for index in plant.GetBodyIndices(instance)]
+    return [body for body in bodies
+            if any(inspector.GetProximityProperties(g) is not None
+                   for g in plant.GetCollisionGeometriesForBody(body))]
+
+
+def grasp_trajectory(scenario: Scenario, joint_names: list[str], where: str):
+    """Piecewise-linear joint targets (model joint order) of the scenario's grasp script."""
+    grasp = scenario.grasp
+    missing = [name for name in joint_names if name not in grasp.joint_names]
+    unknown = [name for name in grasp.joint_names if name not in joint_names]
+    if missing or unknown:
+        raise ScenarioError(
+            f"{where}: field 'grasp.joint_names' does not match the hand model: "
+            f"missing {missing}, unknown {unknown}; the model's joints are {joint_names}")
+    order = [grasp.joint_names.index(name) for name in joint_names]
+    times = [waypoint.time for waypoint in grasp.waypoints]
+    targets = np.array([np.asarray(waypoint.q)[order] for waypoint in grasp.waypoints]).T
+    if len(times) == 1:
+        times, targets = [0.0, 1.0], np.hstack([targets, targets])
+    return PiecewisePolynomial.FirstOrderHold(times, targets)
+
+
+def vision_initial_estimate(scenario: Scenario, X_PO: RigidTransform, seed: int):
+    """The "vision" estimate: truth plus the stated (or seeded) error. Returns X_PO_init."""
+    from drake_inhand.se3 import retract
+
+    vision = scenario.vision
+    if vision.sample_from_seed:
+        rng = np.random.default_rng([seed, 1])
+        dp = rng.normal(0.0, vision.sigma_translation, 3)
+        dtheta = rng.normal(0.0, np.radians(vision.sigma_rotation_deg), 3)
+    else:
+        dp = np.asarray(vision.translation_error, dtype=float)
+        dtheta = np.radians(vision.rotation_error_deg)
+    return retract(X_PO, np.concatenate([dp, dtheta]))
+
+
+@dc.dataclass
+class SimulationDiagram:
+    diagram: object
+    plant: object
+    scene_graph: object
+    sensor: JointSensorModel
+    truth: GroundTruthSampler
+    joint_names: list[str]
+    link_names: list[str]
+    object_body: object
+    X_PO_init: RigidTransform
+    loggers: dict
+    visualizer: object = None
+
+
+def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
+                     where: str = "scenario") -> SimulationDiagram:
+    """One builder for the simulated diagram. Meshcat is optional; the scenario is not mutated."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    plant.mutable_gravity_field().set_gravity_vector(scenario.gravity_W)
+    parser = Parser(plant)
+    models.configure_parser(parser)
+    X_WP = scenario.hand.X_WP.GetDeterministicValue()
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    try:
+        instances = ProcessModelDirectives(hand_directives(scenario, X_WP, X_WP @ X_PO), parser)
+    except RuntimeError as error:
+        raise ScenarioError(f"{where}: cannot load the models: {error}") from error
+    hand_instance = plant.GetModelInstanceByName(HAND)
+    object_instance = plant.GetModelInstanceByName(OBJECT)
+    del instances
+    gains = PdControllerGains(p=scenario.hand.kp, d=scenario.hand.kd)
+    for index in plant.GetJointActuatorIndices(hand_instance):
+        plant.get_joint_actuator(index).set_controller_gains(gains)
+    plant.Finalize()
+
+    joints = hand_joints(plant, hand_instance)
+    joint_names = [joint.name() for joint in joints]
+    num_joints = len(joints)
+    actuated = [plant.get_joint_actuator(i).joint().name()
+                for i in plant.GetJointActuatorIndices(hand_instance)]
+    if sorted(actuated) != sorted(joint_names):
+        raise ScenarioError(f"{where}: the hand model must actuate every revolute joint; "
+                            f"actuated {actuated}, joints {joint_names}")
+    # Rows: model joints; columns: actuators. Maps the actuator-ordered torque to joint order.
+    actuator_to_joint = np.zeros((num_joints, num_joints))
+    for column, name in enumerate(actuated):
+        actuator_to_joint[joint_names.index(name), column] = 1.0
+
+    # Desired state [q_d; v_d] in actuator order for the plant's PD controllers.
+    trajectory = grasp_trajectory(scenario, actuated, where)
+    script = builder.AddNamedSystem("grasp_script", TrajectorySource(trajectory, 1))
+    builder.Connect(script.get_output_port(), plant.get_desired_state_input_port(hand_instance))
+
+    object_body = plant.GetBodyByName(scenario.object.body, object_instance)
+    palm_body = plant.GetBodyByName(scenario.hand.palm_body, hand_instance)
+    if scenario.support.enabled:
+        support = builder.AddNamedSystem("support", ObjectSupport(
+            object_body, object_body.default_mass(), object_body.default_com(),
+            scenario.gravity_W, scenario.support.release_time, scenario.support.ramp_duration))
+        builder.Connect(support.get_output_port(), plant.get_applied_spatial_force_input_port())
+
+    sensor_config = scenario.sensor
+    sensor = builder.AddNamedSystem(
+        "joint_sensors", JointSensorModel(sensor_config, num_joints, seed))
+    state_split = builder.AddSystem(Demultiplexer([num_joints, num_joints]))
+    builder.Connect(plant.get_state_output_port(hand_instance), state_split.get_input_port())
+    builder.Connect(state_split.get_output_port(0), sensor.GetInputPort("q_true"))
+    builder.Connect(state_split.get_output_port(1), sensor.GetInputPort("v_true"))
+    if sensor_config.torque_kind == "actuator":
+        to_joint_order = builder.AddSystem(MatrixGain(actuator_to_joint))
+        builder.Connect(plant.get_net_actuation_output_port(hand_instance),
+                        to_joint_order.get_input_port())
+        builder.Connect(to_joint_order.get_output_port(), sensor.GetInputPort("tau_true"))
+    else:
+        builder.Connect(plant.get_generalized_contact_forces_output_port(hand_instance),
+                        sensor.GetInputPort("tau_true"))
+
+    links = collision_bodies(plant, scene_graph, hand_instance)
+    truth = builder.AddNamedSystem("ground_truth", GroundTruthSampler(
+        palm_body, object_body, links, sensor_config.rate_hz))
+    builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
+    builder.Connect(plant.get_contact_results_output_port(),
+                    truth.GetInputPort("contact_results"))
+
+    period = 1.0 / sensor_config.rate_hz
+    loggers = {
+        name: LogVectorOutput(port, builder, period)
+        for name, port in [
+            ("q", sensor.GetOutputPort("q")),
+            ("v", sensor.GetOutputPort("v")),
+            ("tau", sensor.GetOutputPort("tau")),
+            ("X_PO", truth.GetOutputPort("X_PO_flat")),
+            ("in_contact", truth.GetOutputPort("in_contact")),
+        ]
+    }
+    visualizer = None
+    if meshcat is not None:
+        from drake_inhand.visualize import add_meshcat_visualizer
+
+        visualizer = add_meshcat_visualizer(builder, scene_graph, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("drake_inhand_simulation")
+    return SimulationDiagram(
+        diagram=diagram, plant=plant, scene_graph=scene_graph, sensor=sensor, truth=truth,
+        joint_names=joint_names, link_names=[body.name() for body in links],
+        object_body=object_body, X_PO_init=vision_initial_estimate(scenario, X_PO, seed),
+        loggers=loggers, visualizer=visualizer)

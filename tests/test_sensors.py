@@ -1,0 +1,255 @@
+"""Tests of drake_inhand.sensors: noise statistics, bias, quantisation, rate, determinism."""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_inhand.sensors import (
+    JointSensorConfig,
+    JointSensorModel,
+    corrupt,
+    per_joint_vector,
+    standard_normal_draws,
+)
+
+Q_TRUE = np.array([0.3, -1.2, 0.05])
+V_TRUE = np.array([-0.5, 0.0, 2.0])
+TAU_TRUE = np.array([0.1, -0.25, 0.4])
+
+
+def build_sensor(config, seed, num_joints=3):
+    builder = DiagramBuilder()
+    sensor = builder.AddSystem(JointSensorModel(config, num_joints, seed))
+    for truth, port in (
+        (Q_TRUE, sensor.get_q_true_input_port()),
+        (V_TRUE, sensor.get_v_true_input_port()),
+        (TAU_TRUE, sensor.get_tau_true_input_port()),
+    ):
+        source = builder.AddSystem(ConstantVectorSource(truth[:num_joints]))
+        builder.Connect(source.get_output_port(), port)
+    return builder.Build(), sensor
+
+
+def run_sensor(config, seed, query_times, start_time=0.0):
+    """Outputs read at each of ``query_times`` (s): dict of arrays (K, m), and (K,)."""
+    diagram, sensor = build_sensor(config, seed)
+    simulator = Simulator(diagram)
+    simulator.get_mutable_context().SetTime(start_time)
+    simulator.Initialize()
+    sensor_context = sensor.GetMyContextFromRoot(simulator.get_context())
+    rows = {"q": [], "v": [], "tau": [], "sample_time": []}
+    for time in query_times:
+        simulator.AdvanceTo(time)
+        for name in rows:
+            rows[name].append(sensor.GetOutputPort(name).Eval(sensor_context).copy())
+    out = {name: np.array(values) for name, values in rows.items()}
+    out["sample_time"] = out["sample_time"][:, 0]
+    return out
+
+
+def mid_sample_times(rate_hz, num_samples, first=0):
+    """Times halfway between samples first .. first + num_samples - 1 and their successors."""
+    return (np.arange(first, first + num_samples) + 0.5) / rate_hz
+
+
+def test_mean_and_std_match_bias_and_sigma_per_channel():
+    config = JointSensorConfig(
+        rate_hz=1000.0,
+        sigma_q=0.002,
+        sigma_v=0.05,
+        sigma_tau=0.03,
+        bias_q=[0.01, -0.02, 0.0],
+        bias_tau=[0.07],
+    )
+    n = 2000
+    out = run_sensor(config, seed=11, query_times=mid_sample_times(config.rate_hz, n))
+    # Every query saw a fresh sample, so these are n independent measurements.
+    np.testing.assert_allclose(
+        out["sample_time"], np.arange(n) / config.rate_hz, rtol=0, atol=1e-12
+    )
+    for name, truth, bias, sigma in (
+        ("q", Q_TRUE, np.array(config.bias_q), config.sigma_q),
+        ("v", V_TRUE, np.zeros(3), config.sigma_v),
+        ("tau", TAU_TRUE, np.full(3, 0.07), config.sigma_tau),
+    ):
+        error = out[name] - truth
+        mean_bound = 5.0 * sigma / np.sqrt(n)
+        std_bound = 5.0 * sigma / np.sqrt(2.0 * (n - 1))
+        np.testing.assert_array_less(np.abs(error.mean(axis=0) - bias), mean_bound, err_msg=name)
+        np.testing.assert_array_less(
+            np.abs(error.std(axis=0, ddof=1) - sigma), std_bound, err_msg=name
+        )
+        # Joints get independent noise.
+        correlation = np.corrcoef(error.T)[np.triu_indices(3, 1)]
+        np.testing.assert_array_less(np.abs(correlation), 5.0 / np.sqrt(n), err_msg=name)
+
+
+def test_consecutive_samples_are_uncorrelated():
+    n = 2000
+    draws = np.array([standard_normal_draws(5, k, 4)[0] for k in range(n)])
+    lag_one = np.mean(draws[1:] * draws[:-1], axis=0)
+    np.testing.assert_array_less(np.abs(lag_one), 5.0 / np.sqrt(n))
+
+
+def test_quantised_outputs_are_multiples_of_the_quantum():
+    config = JointSensorConfig(
+        rate_hz=1000.0, sigma_q=0.01, sigma_tau=0.05, quantum_q=0.004, quantum_tau=0.015
+    )
+    out = run_sensor(config, seed=2, query_times=mid_sample_times(config.rate_hz, 200))
+    for name, quantum in (("q", config.quantum_q), ("tau", config.quantum_tau)):
+        steps = out[name] / quantum
+        np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9, err_msg=name)
+        # Noise larger than the quantum spreads the readings over several levels.
+        assert len(np.unique(np.round(steps[:, 0]))) > 3, name
+    # Quantisation moves each reading by at most half a quantum.
+    unquantised = run_sensor(
+        dc.replace(config, quantum_q=0.0, quantum_tau=0.0),
+        seed=2,
+        query_times=mid_sample_times(config.rate_hz, 200),
+    )
+    assert np.all(np.abs(out["q"] - unquantised["q"]) <= config.quantum_q / 2 + 1e-12)
+    assert np.all(np.abs(out["tau"] - unquantised["tau"]) <= config.quantum_tau / 2 + 1e-12)
+    # Velocities are never quantised.
+    assert np.array_equal(out["v"], unquantised["v"])
+
+
+def test_same_seed_is_bit_identical_and_different_seed_differs():
+    config = JointSensorConfig(rate_hz=500.0, bias_q=[0.001], quantum_tau=0.001)
+    times = mid_sample_times(config.rate_hz, 50)
+    first = run_sensor(config, seed=42, query_times=times)
+    second = run_sensor(config, seed=42, query_times=times)
+    other = run_sensor(config, seed=43, query_times=times)
+    for name in ("q", "v", "tau"):
+        assert np.array_equal(first[name], second[name]), name
+        assert not np.array_equal(first[name], other[name]), name
+    for name in ("q", "v"):
+        assert not np.any(first[name] == other[name]), name
+
+
+def test_noise_depends_on_sample_index_not_history():
+    config = JointSensorConfig(rate_hz=1000.0)
+    from_zero = run_sensor(config, seed=7, query_times=mid_sample_times(1000.0, 40))
+    # A simulator that starts at sample 25 reproduces samples 25..39 exactly.
+    from_later = run_sensor(
+        config, seed=7, query_times=mid_sample_times(1000.0, 15, first=25), start_time=0.025
+    )
+    for name in ("q", "v", "tau", "sample_time"):
+        assert np.array_equal(from_zero[name][25:], from_later[name]), name
+
+
+def test_repeated_evaluation_of_the_update_gives_the_same_sample():
+    diagram, sensor = build_sensor(JointSensorConfig(), seed=3)
+    context = diagram.CreateDefaultContext()
+    context.SetTime(0.123)
+    sensor_context = sensor.GetMyContextFromRoot(context)
+    updates = [
+        sensor.EvalUniquePeriodicDiscreteUpdate(sensor_context).get_vector(0).CopyToVector()
+        for _ in range(3)
+    ]
+    assert np.array_equal(updates[0], updates[1])
+    assert np.array_equal(updates[0], updates[2])
+    expected = corrupt(Q_TRUE, 0.0, 0.002, 0.0, standard_normal_draws(3, 123, 3)[0])
+    assert np.array_equal(updates[0], expected)
+
+
+def test_outputs_hold_between_samples_and_change_at_each_period():
+    rate_hz = 100.0
+    config = JointSensorConfig(rate_hz=rate_hz)
+    # Query several times inside each sample interval [k/100, (k+1)/100).
+    offsets = np.array([0.0005, 0.003, 0.0099])
+    times = np.concatenate([k / rate_hz + offsets for k in range(10)])
+    out = run_sensor(config, seed=1, query_times=times)
+    np.testing.assert_allclose(
+        out["sample_time"], np.repeat(np.arange(10) / rate_hz, 3), rtol=0, atol=1e-12
+    )
+    for name in ("q", "v", "tau"):
+        held = out[name].reshape(10, 3, -1)
+        # Constant within a sample interval ...
+        assert np.array_equal(held[:, 0], held[:, 1]), name
+        assert np.array_equal(held[:, 0], held[:, 2]), name
+        # ... and a new value in every interval.
+        assert np.all(np.any(held[1:, 0] != held[:-1, 0], axis=1)), name
+
+
+def test_outputs_do_not_feed_through_from_inputs():
+    sensor = JointSensorModel(JointSensorConfig(), 3, seed=0)
+    for input_index in range(sensor.num_input_ports()):
+        for output_index in range(sensor.num_output_ports()):
+            assert not sensor.HasDirectFeedthrough(input_index, output_index)
+
+
+def test_first_output_is_a_sample_at_the_initial_time():
+    out = run_sensor(JointSensorConfig(sigma_q=0.0, bias_q=[0.5]), seed=0, query_times=[0.0])
+    assert out["sample_time"][0] == 0.0
+    np.testing.assert_allclose(out["q"][0], Q_TRUE + 0.5, rtol=0, atol=1e-15)
+
+
+def test_torque_kind_property():
+    assert JointSensorModel(JointSensorConfig(), 2, seed=0).torque_kind == "actuator"
+    external = JointSensorModel(JointSensorConfig(torque_kind="external"), 2, seed=0)
+    assert external.torque_kind == "external"
+
+
+def test_corrupt_adds_bias_noise_and_rounds():
+    truth = np.array([1.0, 2.0])
+    measured = corrupt(truth, np.array([0.1, -0.1]), 0.5, 0.0, np.array([1.0, -2.0]))
+    np.testing.assert_allclose(measured, [1.6, 0.9])
+    np.testing.assert_allclose(corrupt(truth, 0.0, 0.5, 0.25, np.array([0.3, -0.3])), [1.25, 1.75])
+
+
+def test_per_joint_vector_expands_bias():
+    assert np.array_equal(per_joint_vector([], 3), np.zeros(3))
+    assert np.array_equal(per_joint_vector([0.2], 3), np.full(3, 0.2))
+    assert np.array_equal(per_joint_vector([1.0, 2.0, 3.0], 3), [1.0, 2.0, 3.0])
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"rate_hz": -10.0}, "rate_hz"),
+        ({"rate_hz": float("inf")}, "rate_hz"),
+        ({"sigma_q": -0.1}, "sigma_q"),
+        ({"sigma_v": -0.1}, "sigma_v"),
+        ({"sigma_tau": float("nan")}, "sigma_tau"),
+        ({"quantum_q": -1e-3}, "quantum_q"),
+        ({"quantum_tau": -1e-3}, "quantum_tau"),
+        ({"bias_q": [0.1, 0.2]}, "bias_q"),
+        ({"bias_tau": [0.0] * 4}, "bias_tau"),
+        ({"torque_kind": "measured"}, "torque_kind"),
+    ],
+)
+def test_invalid_config_names_file_and_field(changes, field):
+    config = dc.replace(JointSensorConfig(), **changes)
+    with pytest.raises(ValueError, match=f"scenario.yaml: sensor field '{field}'"):
+        config.validate(3, "scenario.yaml")
+    with pytest.raises(ValueError, match=field):
+        JointSensorModel(config, 3, seed=0)
+
+
+def test_config_loads_from_yaml(tmp_path):
+    path = tmp_path / "sensor.yaml"
+    path.write_text(
+        "rate_hz: 200.0\nsigma_q: 0.001\nbias_tau: [0.5]\nquantum_q: 0.0001\n"
+        "torque_kind: external\n"
+    )
+    config = yaml_load_typed(schema=JointSensorConfig, filename=str(path))
+    assert config == JointSensorConfig(
+        rate_hz=200.0, sigma_q=0.001, bias_tau=[0.5], quantum_q=0.0001, torque_kind="external"
+    )
+    config.validate(16, str(path))
+
+
+def test_default_config_is_valid():
+    JointSensorConfig().validate(16, "defaults")
+
+
+@pytest.mark.parametrize("num_joints, seed", [(0, 0), (3, -1), (2.0, 0), (3, 1.5)])
+def test_invalid_constructor_arguments(num_joints, seed):
+    with pytest.raises(ValueError, match="JointSensorModel"):
+        JointSensorModel(JointSensorConfig(), num_joints, seed)
