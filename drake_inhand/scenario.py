@@ -6,8 +6,6 @@ names the key and the file. Units are SI; angles in YAML are degrees only where 
 says ``_deg``.
 """
 
-from __future__ import annotations
-
 import dataclasses as dc
 from pathlib import Path
 
@@ -22,13 +20,11 @@ DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
 
 ALLEGRO_URL = "package://drake_inhand_allegro/allegro_right_hand.urdf"
 
-
 def _default_plant_config() -> MultibodyPlantConfig:
     # SAP is the only discrete solver that honours the joints' PD controllers (DESIGN.md 9).
     return MultibodyPlantConfig(
         time_step=0.001, discrete_contact_approximation="sap", contact_model="point"
     )
-
 
 @dc.dataclass
 class HandConfig:
@@ -43,7 +39,6 @@ class HandConfig:
     # Derivative gain of each joint's impedance controller (N·m·s/rad).
     kd: float = 0.1
 
-
 @dc.dataclass
 class ObjectConfig:
     # Model file of the grasped object (package:// URL), one free body.
@@ -54,7 +49,6 @@ class ObjectConfig:
     symmetry_axis_O: list[float] = dc.field(default_factory=list)
     # True initial pose of the object frame O in the palm frame P.
     X_PO: Transform = dc.field(default_factory=Transform)
-
 
 @dc.dataclass
 class VisionEstimateConfig:
@@ -69,7 +63,6 @@ class VisionEstimateConfig:
     # Draw the error from N(0, σ²) with the run's seed instead of using the stated error.
     sample_from_seed: bool = False
 
-
 @dc.dataclass
 class Waypoint:
     # The phase this waypoint belongs to: approach, close, hold, manipulate or release.
@@ -79,14 +72,12 @@ class Waypoint:
     # Joint targets (rad), in the order of GraspScript.joint_names.
     q: list[float] = dc.field(default_factory=list)
 
-
 @dc.dataclass
 class GraspScript:
     # Joints the targets are given for, by model joint name.
     joint_names: list[str] = dc.field(default_factory=list)
     # Timed joint targets, interpolated linearly, held after the last one.
     waypoints: list[Waypoint] = dc.field(default_factory=list)
-
 
 @dc.dataclass
 class SupportConfig:
@@ -96,7 +87,6 @@ class SupportConfig:
     release_time: float = 0.5
     # Duration (s) over which its force fades to zero.
     ramp_duration: float = 0.2
-
 
 @dc.dataclass
 class Scenario:
@@ -115,10 +105,8 @@ class Scenario:
     support: SupportConfig = dc.field(default_factory=SupportConfig)
     sensor: JointSensorConfig = dc.field(default_factory=JointSensorConfig)
 
-
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message names the file and the field."""
-
 
 def resolve_scenario_path(name_or_path: str) -> Path:
     """A scenario name in ``diagrams/`` (``power_grasp``) or a path to a YAML file."""
@@ -135,10 +123,8 @@ def resolve_scenario_path(name_or_path: str) -> Path:
         )
     return candidate
 
-
 def scenario_names() -> list[str]:
     return sorted(p.stem for p in DIAGRAMS_DIR.glob("*.yaml"))
-
 
 def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
     """Loads and checks a scenario; returns (name, scenario). Errors name file and field."""
@@ -148,13 +134,27 @@ def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
     except (RuntimeError, ValueError, TypeError) as error:
         raise ScenarioError(f"{path}: {error}") from error
     validate_scenario(scenario, str(path))
+    check_model_files(scenario, str(path))
     return path.stem, scenario
 
+def check_model_files(scenario: Scenario, where: str) -> None:
+    """Every model URL resolves to an existing file; else the error names field and URL."""
+    from drake_inhand.models import make_package_map
+
+    package_map = make_package_map()
+    for field, url in (("hand.model", scenario.hand.model),
+                       ("object.model", scenario.object.model)):
+        try:
+            resolved = Path(package_map.ResolveUrl(url))
+        except RuntimeError as error:
+            raise ScenarioError(f"{where}: field '{field}' cannot be resolved: {error}") from error
+        if not resolved.is_file():
+            raise ScenarioError(f"{where}: field '{field}': model file {url} not found "
+                                f"(resolved to {resolved})")
 
 def _require(condition: bool, where: str, field: str, expected: str) -> None:
     if not condition:
         raise ScenarioError(f"{where}: field '{field}' {expected}")
-
 
 def validate_scenario(scenario: Scenario, where: str) -> None:
     """Checks what the typed loader cannot; raises ScenarioError naming file and field."""

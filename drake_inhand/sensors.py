@@ -21,7 +21,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 TORQUE_KINDS = ("actuator", "external")
 """Allowed values of :attr:`JointSensorConfig.torque_kind`."""
 
-
 @dc.dataclass
 class JointSensorConfig:
     """Noise, bias, quantisation and rate of the joint sensors (all SI units)."""
@@ -93,10 +92,8 @@ class JointSensorConfig:
                 f"of {', '.join(repr(kind) for kind in TORQUE_KINDS)}"
             )
 
-
 def _is_finite_number(value):
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
 
 def per_joint_vector(values, num_joints, what="value"):
     """Expand a bias list from a config to one value per joint.
@@ -127,11 +124,9 @@ def per_joint_vector(values, num_joints, what="value"):
         raise ValueError(f"{what} contains non-finite values {array.tolist()}")
     return np.broadcast_to(array, (num_joints,)).copy()
 
-
 def sample_index_at(time, rate_hz):
     """Index k of the sample taken at ``time`` (s) by a sensor sampling at ``rate_hz`` (Hz)."""
     return int(round(time * rate_hz))
-
 
 def standard_normal_draws(seed, sample_index, num_joints):
     """Standard normal draws for one sample, a function of ``(seed, sample_index)`` only.
@@ -157,7 +152,6 @@ def standard_normal_draws(seed, sample_index, num_joints):
     """
     rng = np.random.default_rng(np.random.SeedSequence((seed, sample_index)))
     return rng.standard_normal((3, num_joints))
-
 
 def corrupt(truth, bias, sigma, quantum, normal_draws):
     """Measurement of ``truth``: add bias and scaled noise, then quantise.
@@ -186,7 +180,6 @@ def corrupt(truth, bias, sigma, quantum, normal_draws):
     if quantum > 0:
         measured = quantum * np.round(measured / quantum)
     return measured
-
 
 class JointSensorModel(LeafSystem):
     """Samples true joint positions, velocities and torques and corrupts them.

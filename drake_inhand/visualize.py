@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from pydrake.geometry import (
     Meshcat,
     MeshcatParams,
@@ -32,3 +33,11 @@ def write_recording(meshcat: Meshcat, visualizer: MeshcatVisualizer, path: Path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())
     return path
+
+
+def frame_camera(meshcat: Meshcat, X_WP, p_PC=(0.32, 0.12, 0.16), p_PT=(0.04, 0.0, 0.0)) -> None:
+    """Looks at the grasp: camera at p_PC, target p_PT, both in the palm frame P (m)."""
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    p_WC = X_WP @ np.asarray(p_PC, dtype=float)
+    meshcat.SetCameraPose(p_WC, X_WP @ np.asarray(p_PT, dtype=float))

@@ -1,0 +1,107 @@
+"""Runs the simulated diagram: progress bar, real-time factor, recording, log and summary."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from drake_inhand import metrics
+from drake_inhand.logs.native import NativeLog
+from drake_inhand.scenario import Scenario
+from drake_inhand.simulation import build_simulation
+from drake_inhand.visualize import frame_camera, write_recording
+
+# Sim time (s) advanced between progress-bar updates.
+PROGRESS_CHUNK_S = 0.05
+
+
+@dc.dataclass
+class SimulationResult:
+    scenario_name: str
+    seed: int
+    duration_s: float
+    wall_time_s: float
+    log: NativeLog
+    html_path: Path | None = None
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_time_s
+
+    def summary(self) -> dict:
+        log = self.log
+        return {
+            "scenario": self.scenario_name,
+            "seed": self.seed,
+            "duration_s": self.duration_s,
+            "realtime_factor": self.realtime_factor,
+            "object_held": metrics.object_held(log.t, log.X_PO_true, log.in_contact),
+            "truth": metrics.true_motion(log.X_PO_true),
+        }
+
+
+def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: float | None = None,
+                   meshcat=None, html: Path | None = None, realtime_rate: float = 0.0,
+                   progress: bool = True, where: str = "scenario") -> SimulationResult:
+    """Simulates ``scenario`` for ``duration`` (default: the scenario's) and collects the log.
+
+    A Meshcat recording is made when ``html`` is given (``meshcat`` is then required).
+    """
+    duration = scenario.duration if duration is None else duration
+    if duration <= 0:
+        raise ValueError(f"duration must be positive, got {duration} s")
+    sim = build_simulation(scenario, seed=seed, meshcat=meshcat, where=where)
+    if meshcat is not None:
+        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue())
+        if html is not None:
+            sim.visualizer.StartRecording()
+    simulator = Simulator(sim.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+    wall_start = time.perf_counter()
+    bar = _progress_bar(duration, name, progress)
+    steps = int(np.ceil(duration / PROGRESS_CHUNK_S))
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, duration))
+        if bar is not None:
+            bar.update(simulator.get_context().get_time() - bar.n)
+    if bar is not None:
+        bar.close()
+    wall_time = time.perf_counter() - wall_start
+    html_path = write_recording(meshcat, sim.visualizer, html) if html is not None else None
+    return SimulationResult(name, seed, duration, wall_time,
+                            collect_log(sim, simulator.get_context(), name, seed), html_path)
+
+
+def _progress_bar(duration: float, name: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=duration, unit="sim s", desc=name,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} sim s "
+                           "[{elapsed}<{remaining}]")
+
+
+def collect_log(sim, root_context, name: str, seed: int) -> NativeLog:
+    """The native log of a finished run: measurements and truth at the sensor's instants."""
+    data = {key: logger.FindLog(root_context) for key, logger in sim.loggers.items()}
+    t = data["q"].sample_times()
+    return NativeLog(
+        t=t.copy(),
+        joint_names=list(sim.joint_names),
+        q=data["q"].data().T.copy(),
+        v=data["v"].data().T.copy(),
+        tau=data["tau"].data().T.copy(),
+        torque_kind=sim.sensor.torque_kind,
+        X_PO_true=data["X_PO"].data().T.reshape(-1, 4, 4).copy(),
+        X_PO_init=sim.X_PO_init.GetAsMatrix4(),
+        contact_link_names=list(sim.link_names),
+        in_contact=data["in_contact"].data().T > 0.5,
+        scenario=name,
+        seed=seed,
+    )
