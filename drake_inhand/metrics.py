@@ -32,15 +32,16 @@ def main_rotation_axis(rotation_vectors: np.ndarray) -> np.ndarray:
     return Vt[0]
 
 
-def true_motion(X_PO: np.ndarray) -> dict:
+def true_motion(t: np.ndarray, X_PO: np.ndarray, manipulation_start: float = 0.0) -> dict:
     """The change of the true pose between the first and last sample, in mm and degrees.
 
     ``rotation_range_deg`` is the largest minus the smallest rotation about the main axis of
-    manipulation (the principal direction of the rotation vectors from the start).
+    manipulation (the principal direction of the rotation vectors), over the samples from
+    ``manipulation_start`` (s) on, so that the settling of the grasp does not count.
     """
     displacement = X_PO[-1, :3, 3] - X_PO[0, :3, 3]
     rotation = rotation_angle(X_PO[0, :3, :3].T @ X_PO[-1, :3, :3])
-    vectors = rotation_vectors_from_start(X_PO)
+    vectors = rotation_vectors_from_start(X_PO[t >= manipulation_start])
     axis = main_rotation_axis(vectors)
     about_axis = vectors @ axis
     return {

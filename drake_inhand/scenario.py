@@ -7,11 +7,12 @@ says ``_deg``.
 """
 
 import dataclasses as dc
+import typing
 from pathlib import Path
 
 import numpy as np
 from pydrake.common.schema import Transform
-from pydrake.common.yaml import yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_inhand.sensors import JointSensorConfig
@@ -132,7 +133,9 @@ def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
     except (RuntimeError, ValueError, TypeError) as error:
-        raise ScenarioError(f"{path}: {error}") from error
+        field = _find_bad_field(Scenario, _load_untyped(path))
+        at = f"field '{field}': " if field else ""
+        raise ScenarioError(f"{path}: {at}{error}") from error
     validate_scenario(scenario, str(path))
     check_model_files(scenario, str(path))
     return path.stem, scenario
@@ -151,6 +154,26 @@ def check_model_files(scenario: Scenario, where: str) -> None:
         if not resolved.is_file():
             raise ScenarioError(f"{where}: field '{field}': model file {url} not found "
                                 f"(resolved to {resolved})")
+
+def _load_untyped(path: Path):
+    try:
+        return yaml_load(filename=str(path), private=True)
+    except Exception:  # noqa: BLE001 - only used to locate an error already being raised
+        return None
+
+
+def _find_bad_field(schema, data, prefix: str = "") -> str | None:
+    """The dotted path of the first key the typed loader refuses (Drake's message lacks it)."""
+    if not isinstance(data, dict) or not dc.is_dataclass(schema):
+        return None
+    hints = typing.get_type_hints(schema)
+    for key, value in data.items():
+        try:
+            yaml_load_typed(schema=schema, data=yaml_dump({key: value}), defaults=schema())
+        except Exception:  # noqa: BLE001 - any refusal marks this key
+            return _find_bad_field(hints.get(key), value, f"{prefix}{key}.") or f"{prefix}{key}"
+    return None
+
 
 def _require(condition: bool, where: str, field: str, expected: str) -> None:
     if not condition:

@@ -28,23 +28,25 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (rad) of R, the inverse of exp_so3 for angles below π."""
-    cos_angle = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos_angle))
+    """Rotation vector (rad) of R, the inverse of exp_so3 for angles up to π."""
     vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos_angle = (np.trace(R) - 1.0) / 2.0
+    sin_angle = np.linalg.norm(vee) / 2.0
+    # atan2 keeps full precision near 0 and π, where arccos and arcsin lose it.
+    angle = float(np.arctan2(sin_angle, cos_angle))
     if angle < 1e-6:
         return 0.5 * vee
-    if np.pi - angle < 1e-4:
-        # Near π the antisymmetric part vanishes; take the axis from the symmetric part.
-        B = (R + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
-        k = int(np.argmax(axis))
-        axis = B[k] / axis[k]
-        axis /= np.linalg.norm(axis)
-        if vee @ axis < 0:
-            axis = -axis
-        return angle * axis
-    return angle / (2.0 * np.sin(angle)) * vee
+    if angle < np.pi - 1e-3:
+        return angle / (2.0 * sin_angle) * vee
+    # Near π the antisymmetric part vanishes: the axis comes from the symmetric part,
+    # n nᵀ = (sym(R) − cos·I) / (1 − cos), its sign from the antisymmetric part.
+    outer = ((R + R.T) / 2.0 - cos_angle * np.eye(3)) / (1.0 - cos_angle)
+    k = int(np.argmax(np.diag(outer)))
+    axis = outer[k] / np.sqrt(outer[k, k])
+    axis /= np.linalg.norm(axis)
+    if vee @ axis < 0:
+        axis = -axis
+    return angle * axis
 
 
 def rotation_angle(R: np.ndarray) -> float:

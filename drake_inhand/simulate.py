@@ -26,6 +26,8 @@ class SimulationResult:
     duration_s: float
     wall_time_s: float
     log: NativeLog
+    # Start (s) of the manipulation, for the rotation range (0: the whole run).
+    manipulation_start: float = 0.0
     html_path: Path | None = None
 
     @property
@@ -40,7 +42,7 @@ class SimulationResult:
             "duration_s": self.duration_s,
             "realtime_factor": self.realtime_factor,
             "object_held": metrics.object_held(log.t, log.X_PO_true, log.in_contact),
-            "truth": metrics.true_motion(log.X_PO_true),
+            "truth": metrics.true_motion(log.t, log.X_PO_true, self.manipulation_start),
         }
 
 
@@ -74,7 +76,17 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     wall_time = time.perf_counter() - wall_start
     html_path = write_recording(meshcat, sim.visualizer, html) if html is not None else None
     return SimulationResult(name, seed, duration, wall_time,
-                            collect_log(sim, simulator.get_context(), name, seed), html_path)
+                            collect_log(sim, simulator.get_context(), name, seed),
+                            manipulation_start(scenario), html_path)
+
+
+def manipulation_start(scenario: Scenario) -> float:
+    """Time of the waypoint before the first 'manipulate' one; 0 if there is none."""
+    waypoints = scenario.grasp.waypoints
+    for before, waypoint in zip(waypoints[:-1], waypoints[1:], strict=True):
+        if waypoint.phase == "manipulate":
+            return before.time
+    return 0.0
 
 
 def _progress_bar(duration: float, name: str, enabled: bool):

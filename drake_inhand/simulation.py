@@ -158,6 +158,10 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
 
     # Desired state [q_d; v_d] in actuator order for the plant's PD controllers.
     trajectory = grasp_trajectory(scenario, actuated, where)
+    # The hand starts pre-shaped at the script's first targets, as after a real approach.
+    q_start = trajectory.value(trajectory.start_time()).ravel()
+    for name, angle in zip(actuated, q_start, strict=True):
+        plant.GetJointByName(name, hand_instance).set_default_angle(angle)
     script = builder.AddNamedSystem("grasp_script", TrajectorySource(trajectory, 1))
     builder.Connect(script.get_output_port(), plant.get_desired_state_input_port(hand_instance))
 

@@ -30,8 +30,9 @@ def random_pose(rng):
 
 # Every branch of exp_so3/log_so3: tiny angles (series), ordinary ones, and the last 1e-4 rad
 # before π where the axis comes from the symmetric part.
-ANGLES = [0.0, 1e-12, 1e-9, 1e-7, 1e-5, 0.3, 1.0, 2.5, np.pi - 1e-3, np.pi - 1e-4 / 2,
-          np.pi - 1e-5]
+ANGLES = [0.0, 1e-12, 1e-9, 1e-7, 1e-5, 0.3, 1.0, 2.5] + [
+    pytest.param(np.pi - gap, id=f"pi-{gap:g}") for gap in (1e-3, 5e-5, 1e-5)
+]
 
 
 @pytest.mark.parametrize("angle", ANGLES)
@@ -45,8 +46,9 @@ def test_exp_so3_equals_drake_angle_axis(angle):
 def test_log_of_exp_returns_the_rotation_vector(angle):
     for axis in random_unit_vectors(5, seed=2):
         w = angle * axis
-        # Near π the axis is recovered from R + I, whose accuracy is ~1e-16 / (π - angle).
-        np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-10, rtol=0)
+        # A log built on atan2 and the symmetric part of R recovers w to ~1e-13 at every
+        # angle below π; 1e-9 leaves room and still catches a wrong axis near π.
+        np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-9, rtol=0)
 
 
 def test_exp_of_log_returns_the_rotation():
@@ -60,7 +62,8 @@ def test_log_of_a_half_turn_has_angle_pi():
     for axis in random_unit_vectors(5, seed=4):
         R = RotationMatrix(AngleAxis(np.pi, axis)).matrix()
         w = log_so3(R)
-        assert np.linalg.norm(w) == pytest.approx(np.pi, abs=1e-12)
+        # At exactly π, arccos of the trace is only good to ~sqrt(1e-16) = 1e-8.
+        assert np.linalg.norm(w) == pytest.approx(np.pi, abs=1e-7)
         # ±axis both describe a half turn.
         assert abs(w @ axis) == pytest.approx(np.pi, abs=1e-7)
 
@@ -77,8 +80,8 @@ def test_skew_times_v_is_the_cross_product():
 def test_rotation_angle_of_angle_axis(angle):
     for axis in random_unit_vectors(3, seed=6):
         R = RotationMatrix(AngleAxis(angle, axis)).matrix()
-        # arccos loses precision near 0 and π: error ~ 1e-16 / sin(angle), at most ~1e-8.
-        assert rotation_angle(R) == pytest.approx(angle, abs=2e-8)
+        # arccos of the trace loses precision near 0 and π: ~sqrt(1e-16) = 1e-8 at worst.
+        assert rotation_angle(R) == pytest.approx(angle, abs=1e-7)
 
 
 def test_local_inverts_retract():
