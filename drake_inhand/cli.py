@@ -31,6 +31,7 @@ def _simulate(args) -> int:
           f"{truth['rotation_deg']:.1f} deg (range about the main axis "
           f"{truth['rotation_range_deg']:.1f} deg)")
     if args.log:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
         save_native_log(args.log, result.log)
         print(f"  log: {args.log}")
     if result.html_path:

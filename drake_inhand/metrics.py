@@ -41,7 +41,8 @@ def true_motion(t: np.ndarray, X_PO: np.ndarray, manipulation_start: float = 0.0
     """
     displacement = X_PO[-1, :3, 3] - X_PO[0, :3, 3]
     rotation = rotation_angle(X_PO[0, :3, :3].T @ X_PO[-1, :3, :3])
-    vectors = rotation_vectors_from_start(X_PO[t >= manipulation_start])
+    window = X_PO[t >= manipulation_start]
+    vectors = rotation_vectors_from_start(window) if len(window) else np.zeros((1, 3))
     axis = main_rotation_axis(vectors)
     about_axis = vectors @ axis
     return {
@@ -63,3 +64,87 @@ def object_held(t: np.ndarray, X_PO: np.ndarray, in_contact: np.ndarray) -> bool
         return False
     speed = np.linalg.norm(X_PO[-1, :3, 3] - X_PO[first, :3, 3]) / elapsed
     return bool(in_contact[-1].sum() >= HELD_MIN_CONTACT_LINKS and speed < HELD_MAX_SPEED)
+
+
+def tilt_angle(R_true: np.ndarray, R_est: np.ndarray, axis_O: np.ndarray) -> float:
+    """Angle (rad) between the symmetry axis as truly and as estimatedly placed in P."""
+    a_true, a_est = R_true @ axis_O, R_est @ axis_O
+    return float(np.arctan2(np.linalg.norm(np.cross(a_true, a_est)), a_true @ a_est))
+
+
+def pose_errors(X_true: np.ndarray, X_est: np.ndarray, axis_O) -> tuple[float, float]:
+    """Position error (m) and orientation error (rad; the tilt error for a symmetric object)."""
+    position = float(np.linalg.norm(X_true[:3, 3] - X_est[:3, 3]))
+    if axis_O is not None:
+        return position, tilt_angle(X_true[:3, :3], X_est[:3, :3], axis_O)
+    return position, rotation_angle(X_true[:3, :3].T @ X_est[:3, :3])
+
+
+def tangent_error(X_true: np.ndarray, X_est: np.ndarray) -> np.ndarray:
+    """The 6-D error e with X_true = retract(X_est, e) (se3 convention)."""
+    return np.concatenate([X_true[:3, 3] - X_est[:3, 3],
+                           log_so3(X_true[:3, :3] @ X_est[:3, :3].T)])
+
+
+def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> tuple[float, int]:
+    """eᵀ P⁻¹ e and its degrees of freedom; for a symmetric object the spin about its axis
+    (unobservable) is projected out, leaving 5."""
+    error = tangent_error(X_true, X_est)
+    basis = np.eye(6)
+    if axis_O is not None:
+        a_P = X_est[:3, :3] @ axis_O
+        spin = np.concatenate([np.zeros(3), a_P])
+        # Orthonormal basis of the complement of the spin direction.
+        basis = np.linalg.svd(np.eye(6) - np.outer(spin, spin))[0][:, :5]
+    e = basis.T @ error
+    S = basis.T @ P_pose @ basis
+    try:
+        value = float(e @ np.linalg.solve(S, e))
+    except np.linalg.LinAlgError:
+        value = float("inf")
+    return value, basis.shape[1]
+
+
+def contact_scores(truth: np.ndarray, estimate: np.ndarray) -> dict:
+    """Precision, recall and F1 of per-link contact flags, pooled over links and time."""
+    true_positive = int(np.sum(truth & estimate))
+    predicted, actual = int(estimate.sum()), int(truth.sum())
+    precision = true_positive / predicted if predicted else (1.0 if not actual else 0.0)
+    recall = true_positive / actual if actual else 1.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {"contact_precision": precision, "contact_recall": recall, "contact_f1": f1}
+
+
+def estimator_metrics(truth_t, X_PO_true, in_contact_true, X_PO_init, estimate_t,
+                      X_PO_est, P_pose, in_contact_est, step_times, counters: dict,
+                      axis_O=None, scored_links=None) -> dict:
+    """Everything the summary reports about the estimator, errors in mm and degrees.
+
+    ``estimate_t`` holds the time of the measurement each estimate used; truth is taken at
+    that instant. ``scored_links`` (bool over links) selects the links that contact detection
+    is scored on (links the joints can feel).
+    """
+    axis = None if axis_O is None else np.asarray(axis_O, dtype=float)
+    index = np.clip(np.searchsorted(truth_t, estimate_t - 1e-9), 0, len(truth_t) - 1)
+    truth = X_PO_true[index]
+    errors = np.array([pose_errors(a, b, axis) for a, b in zip(truth, X_PO_est, strict=True)])
+    final_position, final_orientation = errors[-1]
+    no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
+    nees_values = [nees(a, b, P, axis)[0] for a, b, P in zip(truth, X_PO_est, P_pose, strict=True)]
+    links = np.ones(in_contact_true.shape[1], bool) if scored_links is None else scored_links
+    summary = {
+        "final_position_error_mm": 1e3 * final_position,
+        "final_orientation_error_deg": float(np.degrees(final_orientation)),
+        "no_tracking_position_error_mm": 1e3 * no_track_position,
+        "no_tracking_orientation_error_deg": float(np.degrees(no_track_orientation)),
+        "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(errors[:, 0] ** 2))),
+        "step_time_ms_median": 1e3 * float(np.median(step_times)),
+        "step_time_ms_p95": 1e3 * float(np.percentile(step_times, 95)),
+        "nees_mean": float(np.mean(nees_values)),
+        "nees_dof": 6 if axis is None else 5,
+        **contact_scores(in_contact_true[index][:, links], in_contact_est[:, links]),
+        **counters,
+    }
+    if axis is not None:
+        summary["final_tilt_error_deg"] = summary["final_orientation_error_deg"]
+    return summary

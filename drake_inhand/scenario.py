@@ -15,6 +15,7 @@ from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.sensors import JointSensorConfig
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
@@ -105,6 +106,7 @@ class Scenario:
     grasp: GraspScript = dc.field(default_factory=GraspScript)
     support: SupportConfig = dc.field(default_factory=SupportConfig)
     sensor: JointSensorConfig = dc.field(default_factory=JointSensorConfig)
+    estimator: EstimatorConfig = dc.field(default_factory=EstimatorConfig)
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message names the file and the field."""
@@ -186,6 +188,10 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
     step = scenario.plant_config.time_step
     _require(0.001 <= step <= 0.005, where, "plant_config.time_step",
              f"must be 1–5 ms for the SAP grasp to hold, got {step} s")
+    _require(scenario.plant_config.use_sampled_output_ports, where,
+             "plant_config.use_sampled_output_ports",
+             "must be true: the sensor and truth samplers count on it to pair each sample "
+             "with the plant state it belongs to")
     _require(len(scenario.gravity_W) == 3, where, "gravity_W", "must have 3 entries")
     _require(scenario.hand.kp > 0 and scenario.hand.kd >= 0, where, "hand.kp/kd",
              "must be positive (kp) and non-negative (kd)")
@@ -223,5 +229,6 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
              "support.release_time/ramp_duration", "must be non-negative")
     try:
         scenario.sensor.validate(len(grasp.joint_names), where)
+        scenario.estimator.validate(where)
     except ValueError as error:
         raise ScenarioError(str(error)) from error

@@ -253,9 +253,12 @@ class JointSensorModel(LeafSystem):
         self._sample_time_state = self.DeclareDiscreteState(BasicVector([np.nan]))
 
         # Events.
-        self.DeclareInitializationDiscreteUpdateEvent(self._take_sample)
+        # Samples are counted, not derived from the event time: with Drake's sampled output
+        # ports the plant's step to x_k is applied before the discrete update at t_(k-1), so
+        # the update at t_(k-1) holds x_k. Sample k (noise draw k, time k/rate) is x_k.
+        self.DeclareInitializationDiscreteUpdateEvent(self._take_first_sample)
         self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=1.0 / config.rate_hz, offset_sec=0.0, update=self._take_sample
+            period_sec=1.0 / config.rate_hz, offset_sec=0.0, update=self._take_next_sample
         )
 
         # Output ports.
@@ -300,12 +303,18 @@ class JointSensorModel(LeafSystem):
     def get_sample_time_output_port(self):
         return self._sample_time_port
 
-    def _take_sample(self, context, discrete_state):
+    def _take_first_sample(self, context, discrete_state):
+        self._take_sample(context, discrete_state, 0)
+
+    def _take_next_sample(self, context, discrete_state):
+        held_time = context.get_discrete_state(self._sample_time_state).GetAtIndex(0)
+        index = 0 if np.isnan(held_time) else sample_index_at(held_time, self._config.rate_hz) + 1
+        self._take_sample(context, discrete_state, index)
+
+    def _take_sample(self, context, discrete_state, index: int):
         config = self._config
-        time = context.get_time()
-        draws = standard_normal_draws(
-            self._seed, sample_index_at(time, config.rate_hz), self._num_joints
-        )
+        time = index / config.rate_hz
+        draws = standard_normal_draws(self._seed, index, self._num_joints)
         q = corrupt(
             self._q_true_port.Eval(context),
             self._bias_q,

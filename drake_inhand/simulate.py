@@ -29,6 +29,9 @@ class SimulationResult:
     # Start (s) of the manipulation, for the rotation range (0: the whole run).
     manipulation_start: float = 0.0
     html_path: Path | None = None
+    # The estimator's trajectory (EstimateLog) when it ran in the loop.
+    estimate: object = None
+    symmetry_axis_O: list | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -43,7 +46,8 @@ class SimulationResult:
             "realtime_factor": self.realtime_factor,
             "object_held": metrics.object_held(log.t, log.X_PO_true, log.in_contact),
             "truth": metrics.true_motion(log.t, log.X_PO_true, self.manipulation_start),
-        }
+        } | ({"estimator": self.estimate.summary(log, self.symmetry_axis_O)}
+             if self.estimate is not None else {})
 
 
 def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: float | None = None,
@@ -75,9 +79,15 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
         bar.close()
     wall_time = time.perf_counter() - wall_start
     html_path = write_recording(meshcat, sim.visualizer, html) if html is not None else None
+    context = simulator.get_context()
+    estimate = None
+    if sim.estimator is not None:
+        estimate = EstimateLog.from_loggers(sim.estimator_loggers, context,
+                                            sim.estimator.link_is_felt)
     return SimulationResult(name, seed, duration, wall_time,
-                            collect_log(sim, simulator.get_context(), name, seed),
-                            manipulation_start(scenario), html_path)
+                            collect_log(sim, context, name, seed),
+                            manipulation_start(scenario), html_path, estimate,
+                            scenario.object.symmetry_axis_O or None)
 
 
 def manipulation_start(scenario: Scenario) -> float:
@@ -87,6 +97,45 @@ def manipulation_start(scenario: Scenario) -> float:
         if waypoint.phase == "manipulate":
             return before.time
     return 0.0
+
+
+@dc.dataclass
+class EstimateLog:
+    """The estimator's outputs at each of its steps (rows before the first step dropped)."""
+
+    t: np.ndarray  # (N,) time of the measurement each estimate used
+    X_PO: np.ndarray  # (N, 4, 4)
+    P_pose: np.ndarray  # (N, 6, 6)
+    in_contact: np.ndarray  # (N, L) bool
+    diagnostics: dict  # name -> (N,)
+    link_is_felt: list
+
+    @classmethod
+    def from_loggers(cls, loggers, context, link_is_felt) -> EstimateLog:
+        from drake_inhand.estimator import DIAGNOSTICS
+
+        data = {key: logger.FindLog(context).data().T for key, logger in loggers.items()}
+        diagnostics = {name: data["diagnostics_vector"][:, i]
+                       for i, name in enumerate(DIAGNOSTICS)}
+        keep = np.isfinite(diagnostics["time"])
+        # One row per filter step: the logger may publish the same step twice.
+        _, first = np.unique(diagnostics["time"][keep], return_index=True)
+        rows = np.flatnonzero(keep)[first]
+        return cls(t=diagnostics["time"][rows],
+                   X_PO=data["X_PO_matrix"][rows].reshape(-1, 4, 4),
+                   P_pose=data["pose_covariance"][rows].reshape(-1, 6, 6),
+                   in_contact=data["in_contact"][rows] > 0.5,
+                   diagnostics={k: v[rows] for k, v in diagnostics.items()},
+                   link_is_felt=list(link_is_felt))
+
+    def summary(self, log: NativeLog, symmetry_axis_O) -> dict:
+        last = {k: int(v[-1]) for k, v in self.diagnostics.items()
+                if k in ("rejected_samples", "rejected_updates", "contacts_added",
+                         "contacts_removed")}
+        return metrics.estimator_metrics(
+            log.t, log.X_PO_true, log.in_contact, log.X_PO_init, self.t, self.X_PO,
+            self.P_pose, self.in_contact, self.diagnostics["step_time_s"], last,
+            axis_O=symmetry_axis_O, scored_links=np.array(self.link_is_felt))
 
 
 def _progress_bar(duration: float, name: str, enabled: bool):

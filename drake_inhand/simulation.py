@@ -119,10 +119,38 @@ class SimulationDiagram:
     X_PO_init: RigidTransform
     loggers: dict
     visualizer: object = None
+    estimator: object = None
+    estimator_loggers: dict = dc.field(default_factory=dict)
+
+
+def initial_pose_covariance(scenario: Scenario) -> np.ndarray:
+    """P₀ of the pose: the vision system's stated uncertainty, diagonal."""
+    vision = scenario.vision
+    return np.diag([vision.sigma_translation**2] * 3
+                   + [np.radians(vision.sigma_rotation_deg) ** 2] * 3)
+
+
+def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor_outputs,
+                  torque_kind: str):
+    """The InHandPoseEstimator on its own model, fed by the (q, v, tau) output ports."""
+    from drake_inhand.estimator import InHandPoseEstimator
+    from drake_inhand.model_plant import EstimatorModel
+
+    estimator = builder.AddNamedSystem("estimator", InHandPoseEstimator(
+        EstimatorModel(scenario), scenario.estimator, X_PO_init=X_PO_init,
+        P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
+        sigma_tau=scenario.sensor.sigma_tau, torque_kind=torque_kind))
+    for name, port in zip(("q", "v", "tau"), sensor_outputs, strict=True):
+        builder.Connect(port, estimator.GetInputPort(name))
+    period = scenario.estimator.period
+    loggers = {name: LogVectorOutput(estimator.GetOutputPort(name), builder, period)
+               for name in ("X_PO_matrix", "pose_covariance", "in_contact",
+                            "diagnostics_vector")}
+    return estimator, loggers
 
 
 def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
-                     where: str = "scenario") -> SimulationDiagram:
+                     with_estimator: bool = True, where: str = "scenario") -> SimulationDiagram:
     """One builder for the simulated diagram. Meshcat is optional; the scenario is not mutated."""
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -207,6 +235,14 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
             ("in_contact", truth.GetOutputPort("in_contact")),
         ]
     }
+    X_PO_init = vision_initial_estimate(scenario, X_PO, seed)
+    estimator, estimator_loggers = None, {}
+    if with_estimator and scenario.estimator.enabled:
+        estimator, estimator_loggers = add_estimator(
+            builder, scenario, X_PO_init,
+            [sensor.GetOutputPort(name) for name in ("q", "v", "tau")], sensor.torque_kind)
+        if estimator.link_names != [body.name() for body in links]:
+            raise ScenarioError(f"{where}: the estimator's links differ from the simulator's")
     visualizer = None
     if meshcat is not None:
         from drake_inhand.visualize import add_meshcat_visualizer
@@ -217,5 +253,5 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
     return SimulationDiagram(
         diagram=diagram, plant=plant, scene_graph=scene_graph, sensor=sensor, truth=truth,
         joint_names=joint_names, link_names=[body.name() for body in links],
-        object_body=object_body, X_PO_init=vision_initial_estimate(scenario, X_PO, seed),
-        loggers=loggers, visualizer=visualizer)
+        object_body=object_body, X_PO_init=X_PO_init, loggers=loggers, visualizer=visualizer,
+        estimator=estimator, estimator_loggers=estimator_loggers)

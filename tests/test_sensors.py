@@ -1,11 +1,18 @@
-"""Tests of drake_inhand.sensors: noise statistics, bias, quantisation, rate, determinism."""
+"""Tests of drake_inhand.sensors: noise statistics, bias, quantisation, rate, determinism.
+
+Sample convention (see ``JointSensorModel._take_next_sample``): samples are counted, not derived
+from the event time. The initialization event takes sample 0 (``sample_time`` 0, noise draw 0);
+each periodic update takes sample k = held index + 1, labelled ``k / rate_hz`` with noise
+``standard_normal_draws(seed, k, m)``. So the update at ``t_j = j / rate_hz`` stores sample
+j + 1, and between ``t_j`` and ``t_(j+1)`` the outputs hold sample j + 1.
+"""
 
 import dataclasses as dc
 
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
@@ -35,13 +42,27 @@ def build_sensor(config, seed, num_joints=3):
     return builder.Build(), sensor
 
 
-def run_sensor(config, seed, query_times, start_time=0.0):
-    """Outputs read at each of ``query_times`` (s): dict of arrays (K, m), and (K,)."""
+SAMPLE_TIME_GROUP = 3
+"""Index of the discrete state group that holds the sample time (q, v, tau, sample_time)."""
+
+
+def run_sensor(config, seed, query_times, start_time=0.0, sensor_state=None):
+    """Outputs read at each of ``query_times`` (s): dict of arrays (K, m), and (K,).
+
+    With ``sensor_state`` (the sensor's discrete state vectors, one per group) the simulator is
+    restarted from that state at ``start_time``: initialization events are suppressed, so the
+    held sample is the given one, not a new sample 0.
+    """
     diagram, sensor = build_sensor(config, seed)
     simulator = Simulator(diagram)
     simulator.get_mutable_context().SetTime(start_time)
-    simulator.Initialize()
     sensor_context = sensor.GetMyContextFromRoot(simulator.get_context())
+    if sensor_state is None:
+        simulator.Initialize()
+    else:
+        for group, vector in enumerate(sensor_state):
+            sensor_context.SetDiscreteState(group, vector)
+        simulator.Initialize(InitializeParams(suppress_initialization_events=True))
     rows = {"q": [], "v": [], "tau": [], "sample_time": []}
     for time in query_times:
         simulator.AdvanceTo(time)
@@ -53,11 +74,16 @@ def run_sensor(config, seed, query_times, start_time=0.0):
 
 
 def mid_sample_times(rate_hz, num_samples, first=0):
-    """Times halfway between samples first .. first + num_samples - 1 and their successors."""
+    """Times halfway between update times first .. first + num_samples - 1 and their successors.
+
+    Halfway between ``t_j`` and ``t_(j+1)`` the outputs hold sample j + 1 (module docstring).
+    """
     return (np.arange(first, first + num_samples) + 0.5) / rate_hz
 
 
 def test_mean_and_std_match_bias_and_sigma_per_channel():
+    """Counted samples 1 .. n (read between the updates at t_0 .. t_(n-1)) have the configured
+    bias and sigma, and independent noise per joint."""
     config = JointSensorConfig(
         rate_hz=1000.0,
         sigma_q=0.002,
@@ -68,9 +94,10 @@ def test_mean_and_std_match_bias_and_sigma_per_channel():
     )
     n = 2000
     out = run_sensor(config, seed=11, query_times=mid_sample_times(config.rate_hz, n))
-    # Every query saw a fresh sample, so these are n independent measurements.
+    # Every query saw a fresh sample (1 .. n: query j follows the update at t_j, which takes
+    # sample j + 1), so these are n independent measurements.
     np.testing.assert_allclose(
-        out["sample_time"], np.arange(n) / config.rate_hz, rtol=0, atol=1e-12
+        out["sample_time"], np.arange(1, n + 1) / config.rate_hz, rtol=0, atol=1e-12
     )
     for name, truth, bias, sigma in (
         ("q", Q_TRUE, np.array(config.bias_q), config.sigma_q),
@@ -132,40 +159,74 @@ def test_same_seed_is_bit_identical_and_different_seed_differs():
 
 
 def test_noise_depends_on_sample_index_not_history():
-    config = JointSensorConfig(rate_hz=1000.0)
-    from_zero = run_sensor(config, seed=7, query_times=mid_sample_times(1000.0, 40))
-    # A simulator that starts at sample 25 reproduces samples 25..39 exactly.
+    """Counted samples: a new Simulator restarted from a context whose held sample index is k
+    reproduces samples k + 1, k + 2, ... bit for bit (noise of sample k is draw k only)."""
+    rate_hz, k = 1000.0, 25
+    config = JointSensorConfig(rate_hz=rate_hz)
+    # Query j (between t_j and t_(j+1)) holds sample j + 1: samples 1 .. 40.
+    from_zero = run_sensor(config, seed=7, query_times=mid_sample_times(rate_hz, 40))
+    # The state a first run holds at t_k, before the update at t_k: sample k.
+    diagram, sensor = build_sensor(config, seed=7)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(k / rate_hz)
+    sensor_context = sensor.GetMyContextFromRoot(simulator.get_context())
+    held = [
+        sensor_context.get_discrete_state(group).CopyToVector()
+        for group in range(sensor_context.num_discrete_state_groups())
+    ]
+    assert held[SAMPLE_TIME_GROUP][0] == k / rate_hz
+    # A new simulator restarted from that state at t_k takes samples k + 1 .. 40.
     from_later = run_sensor(
-        config, seed=7, query_times=mid_sample_times(1000.0, 15, first=25), start_time=0.025
+        config,
+        seed=7,
+        query_times=mid_sample_times(rate_hz, 40 - k, first=k),
+        start_time=k / rate_hz,
+        sensor_state=held,
+    )
+    np.testing.assert_allclose(
+        from_later["sample_time"], np.arange(k + 1, 41) / rate_hz, rtol=0, atol=1e-12
     )
     for name in ("q", "v", "tau", "sample_time"):
-        assert np.array_equal(from_zero[name][25:], from_later[name]), name
+        assert np.array_equal(from_zero[name][k:], from_later[name]), name
 
 
 def test_repeated_evaluation_of_the_update_gives_the_same_sample():
+    """Counted samples: from a context holding sample 122 (at t_122), every evaluation of the
+    periodic update gives the same sample 123, labelled 0.123 s, with noise draw 123."""
     diagram, sensor = build_sensor(JointSensorConfig(), seed=3)
     context = diagram.CreateDefaultContext()
-    context.SetTime(0.123)
+    context.SetTime(0.122)
     sensor_context = sensor.GetMyContextFromRoot(context)
-    updates = [
-        sensor.EvalUniquePeriodicDiscreteUpdate(sensor_context).get_vector(0).CopyToVector()
-        for _ in range(3)
-    ]
-    assert np.array_equal(updates[0], updates[1])
-    assert np.array_equal(updates[0], updates[2])
+    sensor_context.SetDiscreteState(SAMPLE_TIME_GROUP, [0.122])
+    updates = []
+    for _ in range(3):
+        update = sensor.EvalUniquePeriodicDiscreteUpdate(sensor_context)
+        updates.append(
+            [update.get_vector(group).CopyToVector() for group in range(update.num_groups())]
+        )
+    for group in range(len(updates[0])):
+        assert np.array_equal(updates[0][group], updates[1][group]), group
+        assert np.array_equal(updates[0][group], updates[2][group]), group
+    # Evaluating the update does not change the held sample.
+    assert sensor_context.get_discrete_state(SAMPLE_TIME_GROUP).GetAtIndex(0) == 0.122
     expected = corrupt(Q_TRUE, 0.0, 0.002, 0.0, standard_normal_draws(3, 123, 3)[0])
-    assert np.array_equal(updates[0], expected)
+    assert np.array_equal(updates[0][0], expected)
+    np.testing.assert_allclose(updates[0][SAMPLE_TIME_GROUP], [0.123], rtol=0, atol=1e-15)
 
 
 def test_outputs_hold_between_samples_and_change_at_each_period():
+    """Counted samples: inside each interval [t_j, t_(j+1)) the outputs hold sample j + 1
+    (labelled (j + 1) / rate_hz); they change exactly once per period."""
     rate_hz = 100.0
     config = JointSensorConfig(rate_hz=rate_hz)
-    # Query several times inside each sample interval [k/100, (k+1)/100).
+    # Query several times inside each interval [j/100, (j+1)/100).
     offsets = np.array([0.0005, 0.003, 0.0099])
-    times = np.concatenate([k / rate_hz + offsets for k in range(10)])
+    times = np.concatenate([j / rate_hz + offsets for j in range(10)])
     out = run_sensor(config, seed=1, query_times=times)
+    # One sample per interval, the index going up by exactly one from interval to interval.
     np.testing.assert_allclose(
-        out["sample_time"], np.repeat(np.arange(10) / rate_hz, 3), rtol=0, atol=1e-12
+        out["sample_time"], np.repeat(np.arange(1, 11) / rate_hz, 3), rtol=0, atol=1e-12
     )
     for name in ("q", "v", "tau"):
         held = out[name].reshape(10, 3, -1)
@@ -183,10 +244,49 @@ def test_outputs_do_not_feed_through_from_inputs():
             assert not sensor.HasDirectFeedthrough(input_index, output_index)
 
 
+def read_after_initialize(config, seed):
+    """Sensor outputs right after ``Simulator.Initialize()`` at t = 0 (no AdvanceTo)."""
+    diagram, sensor = build_sensor(config, seed)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    sensor_context = sensor.GetMyContextFromRoot(simulator.get_context())
+    out = {
+        name: sensor.GetOutputPort(name).Eval(sensor_context).copy()
+        for name in ("q", "v", "tau", "sample_time")
+    }
+    return simulator, sensor, sensor_context, out
+
+
 def test_first_output_is_a_sample_at_the_initial_time():
-    out = run_sensor(JointSensorConfig(sigma_q=0.0, bias_q=[0.5]), seed=0, query_times=[0.0])
+    """Counted samples: the first output after Initialize is sample 0, labelled 0 s, with
+    noise draw 0 (not the NaN default state)."""
+    config = JointSensorConfig(sigma_q=0.0, bias_q=[0.5])
+    _, _, _, out = read_after_initialize(config, seed=0)
     assert out["sample_time"][0] == 0.0
-    np.testing.assert_allclose(out["q"][0], Q_TRUE + 0.5, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(out["q"], Q_TRUE + 0.5, rtol=0, atol=1e-15)
+    draws = standard_normal_draws(0, 0, 3)
+    assert np.array_equal(out["v"], corrupt(V_TRUE, 0.0, config.sigma_v, 0.0, draws[1]))
+
+
+def test_update_at_time_zero_labels_a_constant_input_as_sample_one():
+    """Counted samples assume the upstream is a discrete plant whose sampled output already
+    holds x_(k+1) at the update at t_k. With a constant (non-plant) source that is not so: the
+    periodic update at t = 0 reads the same input as the initialization event but stores it as
+    sample 1, labelled 1 / rate_hz, with noise draw 1."""
+    config = JointSensorConfig(rate_hz=500.0)
+    simulator, sensor, sensor_context, _ = read_after_initialize(config, seed=4)
+    simulator.AdvanceTo(0.0)  # handles only the periodic update due at t = 0
+    assert simulator.get_context().get_time() == 0.0
+    sample_time = sensor.get_sample_time_output_port().Eval(sensor_context)[0]
+    np.testing.assert_allclose(sample_time, 1.0 / config.rate_hz, rtol=0, atol=1e-15)
+    draws = standard_normal_draws(4, 1, 3)
+    for name, truth, bias, sigma, row in (
+        ("q", Q_TRUE, 0.0, config.sigma_q, 0),
+        ("v", V_TRUE, 0.0, config.sigma_v, 1),
+        ("tau", TAU_TRUE, 0.0, config.sigma_tau, 2),
+    ):
+        measured = sensor.GetOutputPort(name).Eval(sensor_context)
+        assert np.array_equal(measured, corrupt(truth, bias, sigma, 0.0, draws[row])), name
 
 
 def test_torque_kind_property():

@@ -1,0 +1,199 @@
+"""Error-state EKF maths as plain functions over numpy arrays (numpy and scipy only).
+
+The mean of the state is kept by the caller: the pose X_PO lives on the manifold and the
+correction ``delta`` returned by :func:`update` is applied with ``se3.retract`` (DESIGN.md 3).
+These functions only see the error state: its covariance ``P`` (n, n), the process noise, the
+innovation ``ν = z − h(y)`` (k,) and the Jacobian ``H = ∂h/∂δy`` (k, n).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.stats
+
+
+def _symmetrise(A: np.ndarray) -> np.ndarray:
+    # Rounding makes F P Fᵀ and the Joseph form drift from symmetry; left alone, the drift grows
+    # over many steps and Cholesky then reads only one (wrong) triangle.
+    return 0.5 * (A + A.T)
+
+
+def predict_covariance(P: np.ndarray, Q: np.ndarray, F: np.ndarray | None = None) -> np.ndarray:
+    """Covariance of the prediction, ``P̄ = F P Fᵀ + Q``, symmetrised.
+
+    Parameters
+    ----------
+    P : numpy.ndarray (n, n)
+        Covariance of the error state before the prediction.
+    Q : numpy.ndarray (n, n)
+        Process noise of this step (``Q_c Δt`` for a density ``Q_c`` per second, DESIGN.md 4).
+    F : numpy.ndarray (n, n), optional
+        Jacobian of the prediction in the error state; identity when None (DESIGN.md 4: the
+        dependence of the object twist on the state is neglected).
+
+    Returns
+    -------
+    P_bar : numpy.ndarray (n, n)
+    """
+    P_bar = P + Q if F is None else F @ P @ F.T + Q
+    return _symmetrise(P_bar)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one measurement update, with its innovation diagnostics.
+
+    Attributes
+    ----------
+    delta : numpy.ndarray (n,)
+        Correction of the error state to retract onto the mean; zeros if rejected.
+    P : numpy.ndarray (n, n)
+        Posterior covariance; the prior itself if rejected.
+    nis : float
+        Normalised innovation squared ``νᵀ S⁻¹ ν``; ``inf`` when it could not be computed.
+    dof : int
+        Degrees of freedom of the NIS, the measurement dimension k.
+    accepted : bool
+    innovation : numpy.ndarray (k,)
+        ν as given.
+    S : numpy.ndarray (k, k)
+        Innovation covariance ``H P Hᵀ + R`` (symmetrised); non-finite if the inputs were.
+    reason : str
+        Why the measurement was rejected: "gate", "non-finite" or "not positive definite";
+        "" when accepted.
+    """
+
+    delta: np.ndarray
+    P: np.ndarray
+    nis: float
+    dof: int
+    accepted: bool
+    innovation: np.ndarray
+    S: np.ndarray
+    reason: str = ""
+
+
+def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
+           gate: float | None = None) -> UpdateResult:
+    """Kalman update of the error state in Joseph form, with a χ² gate on the NIS.
+
+    A bad measurement is an outlier, not a crash: a NIS above ``gate``, a non-finite input or an
+    S that is not positive definite rejects it (returns P, zero delta and the reason).
+
+    Parameters
+    ----------
+    P : numpy.ndarray (n, n)
+        Prior covariance of the error state (symmetric positive definite).
+    innovation : numpy.ndarray (k,)
+        ν = z − h(y), measurement minus prediction.
+    H : numpy.ndarray (k, n)
+        Jacobian of the measurement with respect to the error state.
+    R : numpy.ndarray (k, k)
+        Measurement noise covariance (symmetric positive semi-definite).
+    gate : float, optional
+        NIS threshold, e.g. ``chi2_gate(k)``; no gating when None.
+
+    Returns
+    -------
+    UpdateResult
+        Only shapes that do not fit raise (ValueError): that is a programming error.
+    """
+    innovation = np.asarray(innovation, dtype=float)
+    n, k = P.shape[0], innovation.shape[0]
+    if P.shape != (n, n) or innovation.shape != (k,) or H.shape != (k, n) or R.shape != (k, k):
+        raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
+                         f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
+    with np.errstate(all="ignore"):  # non-finite inputs are rejected below, not warned about
+        S = _symmetrise(H @ P @ H.T + R)
+
+    def rejected(reason: str, nis: float = np.inf) -> UpdateResult:
+        return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, reason)
+
+    if k == 0:
+        return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, S)
+    if not all(np.isfinite(a).all() for a in (P, innovation, H, R)):
+        return rejected("non-finite")
+    try:  # inputs are known finite here, so scipy need not check again
+        S_factor = scipy.linalg.cho_factor(S, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return rejected("not positive definite")
+    nis = float(innovation @ scipy.linalg.cho_solve(S_factor, innovation, check_finite=False))
+    if gate is not None and nis > gate:
+        return rejected("gate", nis)
+    # K = P Hᵀ S⁻¹, i.e. Kᵀ = S⁻¹ (P Hᵀ)ᵀ, solved with the factor rather than inverting S.
+    K = scipy.linalg.cho_solve(S_factor, (P @ H.T).T, check_finite=False).T
+    # Joseph form, as filterpy says: "P = (I-KH)P(I-KH)' + KRK' is more numerically stable
+    # and works for non-optimal K": a sum of two PSD terms, where rounding in (I-KH)P can
+    # leave a zero or negative variance (tests: a very accurate measurement).
+    I_KH = np.eye(n) - K @ H
+    P_post = _symmetrise(I_KH @ P @ I_KH.T + K @ R @ K.T)
+    return UpdateResult(K @ innovation, P_post, nis, k, True, innovation, S)
+
+
+def chi2_gate(dof: int, probability: float = 0.999) -> float:
+    """NIS threshold that a consistent measurement of ``dof`` dimensions stays below with
+    the given probability (the χ² quantile)."""
+    return float(scipy.stats.chi2.ppf(probability, dof))
+
+
+def augment(P: np.ndarray, Q_c: np.ndarray, P_new: np.ndarray,
+            Q_c_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Append new state entries (a new contact), uncorrelated with the old ones.
+
+    Parameters
+    ----------
+    P, Q_c : numpy.ndarray (n, n)
+        Covariance and process-noise density (per second) of the current state.
+    P_new, Q_c_new : numpy.ndarray (m, m)
+        Initial covariance and process-noise density of the new entries.
+
+    Returns
+    -------
+    P, Q_c : numpy.ndarray (n + m, n + m)
+        Block diagonal ``[[P, 0], [0, P_new]]`` and likewise for Q_c.
+    """
+    return scipy.linalg.block_diag(P, P_new), scipy.linalg.block_diag(Q_c, Q_c_new)
+
+
+def remove(P: np.ndarray, Q_c: np.ndarray, indices) -> tuple[np.ndarray, np.ndarray]:
+    """Delete state entries (a lost contact): their rows and columns of P and Q_c, which for a
+    Gaussian is exact marginalisation.
+
+    Parameters
+    ----------
+    P, Q_c : numpy.ndarray (n, n)
+    indices : sequence of int (r,)
+        Entries of the error state to delete.
+
+    Returns
+    -------
+    P, Q_c : numpy.ndarray (n − r, n − r)
+    """
+    keep = np.delete(np.arange(P.shape[0]), indices)  # IndexError for an index out of range
+    return P[np.ix_(keep, keep)], Q_c[np.ix_(keep, keep)]
+
+
+def is_symmetric_positive_definite(P: np.ndarray, tol: float = 1e-9) -> bool:
+    """True if P (n, n) is finite, symmetric to ``tol`` relative to its largest entry and has
+    a Cholesky factor (all eigenvalues > 0)."""
+    P = np.asarray(P, dtype=float)
+    if P.ndim != 2 or P.shape[0] != P.shape[1] or not np.isfinite(P).all():
+        return False
+    if np.abs(P - P.T).max(initial=0.0) > tol * np.abs(P).max(initial=0.0):
+        return False
+    try:
+        np.linalg.cholesky(P)
+        return True
+    except np.linalg.LinAlgError:
+        return False
+
+
+def nees(error: np.ndarray, P: np.ndarray) -> float:
+    """Normalised estimation error squared ``eᵀ P⁻¹ e`` of an error e (n,) against the
+    covariance P (n, n) that claims it; its mean over runs is n for a consistent filter.
+    Raises numpy.linalg.LinAlgError if P is not positive definite."""
+    error = np.asarray(error, dtype=float)
+    return float(error @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(P), error))

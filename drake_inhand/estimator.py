@@ -1,0 +1,190 @@
+"""InHandPoseEstimator: the paper's EKF as a Drake LeafSystem."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from drake_inhand.estimator_config import EstimatorConfig
+from drake_inhand.inhand_filter import BLOCK, FilterState, InHandFilter, initial_state
+from drake_inhand.model_plant import EstimatorModel
+
+# Layout of the ``diagnostics_vector`` output port.
+DIAGNOSTICS = ("time", "step_time_s", "nis", "nis_dof", "num_contacts", "rejected_samples",
+               "rejected_updates", "contacts_added", "contacts_removed", "steps")
+
+
+@dc.dataclass(frozen=True)
+class ContactEstimate:
+    """An estimated contact, in the palm frame P."""
+
+    link: str
+    p_PC: np.ndarray  # (3,) contact point on the object
+    n_P: np.ndarray  # (3,) outward object normal
+    force: float  # N
+    force_sigma: float  # N, 1σ
+
+
+@dc.dataclass
+class EstimatorDiagnostics:
+    """How the filter is doing: the last step's NIS and the running counts."""
+
+    time: float = float("nan")
+    step_time_s: float = 0.0
+    nis: float = 0.0
+    nis_dof: int = 0
+    num_contacts: int = 0
+    rejected_samples: int = 0
+    rejected_updates: int = 0
+    contacts_added: int = 0
+    contacts_removed: int = 0
+    steps: int = 0
+    recent_events: list = dc.field(default_factory=list)
+
+
+class InHandPoseEstimator(LeafSystem):
+    """Estimates X_PO, the contacts and their forces from joint q, v and τ.
+
+    The estimator owns its model (``EstimatorModel``): the hand and the object built from the
+    same scenario files as the simulator, with the hand welded at the palm and the object free
+    at the *estimated* pose. It never reads the simulator's true state or its SceneGraph: that
+    SceneGraph knows the true object pose, which is exactly what is being estimated.
+
+    Each period it predicts the object's motion from the fingers' (eq. 6), corrects with the
+    joint position and torque models (eqs. 7–13), and drops and adds contacts (eqs. 21–25).
+    A sample that is NaN, infinite or of the wrong size is rejected and counted; the estimate
+    is kept. State: one abstract FilterState of variable size (6 + 3n).
+
+    .. pydrake_system::
+        name: InHandPoseEstimator
+        input_ports:
+        - q
+        - v
+        - tau
+        - X_PO_init (optional)
+        output_ports:
+        - X_PO
+        - X_PO_matrix
+        - pose_covariance
+        - contacts
+        - in_contact
+        - diagnostics
+        - diagnostics_vector
+    """
+
+    def __init__(self, model: EstimatorModel, config: EstimatorConfig, *, X_PO_init,
+                 P_pose_init: np.ndarray, sigma_q: float, sigma_tau: float, torque_kind: str):
+        super().__init__()
+        m = model.num_joints
+        self._filter = InHandFilter(model, config, sigma_q, sigma_tau, torque_kind)
+        self._link_names = list(model.link_names)
+        self._link_is_felt = list(model.link_is_felt)
+        self._q_port = self.DeclareVectorInputPort("q", m)
+        self._v_port = self.DeclareVectorInputPort("v", m)
+        self._tau_port = self.DeclareVectorInputPort("tau", m)
+        self._X_PO_init_port = self.DeclareAbstractInputPort(
+            "X_PO_init", AbstractValue.Make(RigidTransform()))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(
+            initial_state(X_PO_init, P_pose_init, config)))
+        self._P_pose_init = np.array(P_pose_init, dtype=float)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._step)
+        self._pose_port = self.DeclareAbstractOutputPort(
+            "X_PO", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose)
+        self.DeclareVectorOutputPort("X_PO_matrix", 16, self._calc_pose_matrix)
+        self.DeclareVectorOutputPort("pose_covariance", 36, self._calc_covariance)
+        self.DeclareAbstractOutputPort(
+            "contacts", lambda: AbstractValue.Make([]), self._calc_contacts)
+        self.DeclareVectorOutputPort("in_contact", len(self._link_names), self._calc_in_contact)
+        self.DeclareAbstractOutputPort(
+            "diagnostics", lambda: AbstractValue.Make(EstimatorDiagnostics()),
+            self._calc_diagnostics)
+        self.DeclareVectorOutputPort("diagnostics_vector", len(DIAGNOSTICS),
+                                     self._calc_diagnostics_vector)
+
+    @property
+    def link_names(self) -> list[str]:
+        return list(self._link_names)
+
+    @property
+    def link_is_felt(self) -> list[bool]:
+        """Per link: does a contact there load a joint (False for links welded to the palm)."""
+        return list(self._link_is_felt)
+
+    # -- accessors in the style of Drake's GaussianStateObserver -------------------------
+    def get_estimated_pose_output_port(self):
+        return self._pose_port
+
+    def _filter_state(self, context) -> FilterState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def SetStateEstimateAndCovariance(self, context, X_PO: RigidTransform, P: np.ndarray):
+        """Restarts the filter at X_PO with the 6x6 pose covariance P (no contacts)."""
+        state = initial_state(X_PO, P, self._filter.config)
+        context.get_mutable_abstract_state(self._state_index).set_value(state)
+
+    def GetStateEstimate(self, context) -> RigidTransform:
+        return self._filter_state(context).X_PO
+
+    def GetStateCovariance(self, context) -> np.ndarray:
+        """The full error-state covariance (6 + 3n square)."""
+        return self._filter_state(context).P.copy()
+
+    # -- events -------------------------------------------------------------------------
+    def _initialize(self, context, state):
+        if self._X_PO_init_port.HasValue(context):
+            fresh = initial_state(self._X_PO_init_port.Eval(context), self._P_pose_init,
+                                  self._filter.config)
+            state.get_mutable_abstract_state(self._state_index).set_value(fresh)
+
+    def _step(self, context, state):
+        start = time.perf_counter()
+        # Drake hands the update a deep copy of the context's state: mutate it in place.
+        filter_state = state.get_mutable_abstract_state(self._state_index).get_mutable_value()
+        self._filter.step(filter_state, context.get_time(), self._q_port.Eval(context),
+                          self._v_port.Eval(context), self._tau_port.Eval(context))
+        filter_state.step_time_s = time.perf_counter() - start
+
+    # -- outputs ------------------------------------------------------------------------
+    def _calc_pose(self, context, output):
+        output.set_value(self._filter_state(context).X_PO)
+
+    def _calc_pose_matrix(self, context, output):
+        output.SetFromVector(self._filter_state(context).X_PO.GetAsMatrix4().ravel())
+
+    def _calc_covariance(self, context, output):
+        output.SetFromVector(self._filter_state(context).P[:6, :6].ravel())
+
+    def _calc_contacts(self, context, output):
+        state = self._filter_state(context)
+        estimates = []
+        for i, contact in enumerate(state.contacts):
+            force_index = 6 + BLOCK * i + 2
+            estimates.append(ContactEstimate(
+                link=self._link_names[contact.link],
+                p_PC=state.R_PO @ contact.p_OCo + state.p_PO, n_P=state.R_PO @ contact.n_O,
+                force=contact.force,
+                force_sigma=float(np.sqrt(state.P[force_index, force_index]))))
+        output.set_value(estimates)
+
+    def _calc_in_contact(self, context, output):
+        touching = np.zeros(len(self._link_names))
+        for contact in self._filter_state(context).contacts:
+            touching[contact.link] = 1.0
+        output.SetFromVector(touching)
+
+    def _calc_diagnostics(self, context, output):
+        state = self._filter_state(context)
+        output.set_value(EstimatorDiagnostics(
+            **{name: getattr(state, name) for name in DIAGNOSTICS if name != "num_contacts"},
+            num_contacts=len(state.contacts), recent_events=list(state.recent_events)))
+
+    def _calc_diagnostics_vector(self, context, output):
+        state = self._filter_state(context)
+        output.SetFromVector([getattr(state, name) if name != "num_contacts"
+                              else len(state.contacts) for name in DIAGNOSTICS])

@@ -1,0 +1,83 @@
+"""Settings of the InHandPoseEstimator, all SI, nested in a scenario as ``estimator:``."""
+
+import dataclasses as dc
+
+DETECTION_TORQUES = ("residual", "raw")
+POSITION_MODELS = ("paper", "at_measurement")
+
+
+@dc.dataclass
+class TorqueInputConfig:
+    # What the torque input is: "actuator" (converted with τ_ext = −(sign·τ_act + τ_g − D v))
+    # or "external" (already the joint torque caused by contacts). Empty: the sensor's kind.
+    kind: str = ""
+    # Sign of the source's torque convention relative to Drake's actuation (+1 or −1).
+    sign: float = 1.0
+    # Subtract the model's gravity torques τ_g(q) (actuator torques carry them).
+    compensate_gravity: bool = True
+    # Subtract the joint damping torques D v.
+    compensate_damping: bool = True
+
+
+@dc.dataclass
+class EstimatorConfig:
+    # Run the estimator in the loop.
+    enabled: bool = True
+    # Period of the filter step (s): the paper's 50 ms, down to 1 ms.
+    period: float = 0.05
+    # Process noise densities (variance per second) of the pose: translation (m²/s) ...
+    q_translation: float = 2.5e-5
+    # ... and rotation (rad²/s); they stand for rolling, slipping and contact compliance.
+    q_rotation: float = 2.5e-3
+    # Process noise density of each contact's surface position ξ (m²/s).
+    q_contact_position: float = 2.5e-5
+    # Process noise density of each contact's normal force (N²/s).
+    q_force: float = 25.0
+    # Joint position model error (rad), added in quadrature to the sensor's σ_q.
+    sigma_q_model: float = 0.004
+    # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
+    # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
+    sigma_tau_model: float = 0.05
+    # Initial 1σ of a new contact's surface position (m) and normal force (N).
+    initial_sigma_contact_position: float = 0.003
+    initial_sigma_force: float = 2.0
+    # Contact detection, eqs. (21)–(25): add when f > f_min and f/sqrt(max(d, d_floor)) > ρ₊,
+    # remove when it drops below ρ₋ (ρ₋ < ρ₊: hysteresis).
+    rho_plus: float = 40.0
+    rho_minus: float = 10.0
+    d_floor: float = 1e-4
+    f_min: float = 0.3
+    # Only links closer than this to the estimated object are candidates (m).
+    detection_distance: float = 0.005
+    # Torque signal for detection: "residual" (τ − ĥ_τ(y), what existing contacts leave
+    # unexplained) or "raw" (the paper's τ).
+    detection_torque: str = "residual"
+    # Joint position model: "paper" (eq. 8 at the previous joint estimate) or
+    # "at_measurement" (linearised at the measured joints).
+    position_model: str = "at_measurement"
+    # NIS gate probability of the χ² test; 0 turns the gate off.
+    gate_probability: float = 0.9999
+    torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
+
+    def validate(self, where: str) -> None:
+        def require(ok: bool, field: str, expected: str) -> None:
+            if not ok:
+                raise ValueError(f"{where}: field 'estimator.{field}' {expected}")
+
+        require(0.001 <= self.period <= 0.1, "period", f"must be 1–100 ms, got {self.period} s")
+        for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
+                      "sigma_q_model", "sigma_tau_model", "d_floor", "f_min",
+                      "detection_distance"):
+            require(getattr(self, field) >= 0, field, "must be non-negative")
+        for field in ("initial_sigma_contact_position", "initial_sigma_force"):
+            require(getattr(self, field) > 0, field, "must be positive")
+        require(0 < self.rho_minus < self.rho_plus, "rho_minus",
+                f"must be positive and below rho_plus ({self.rho_plus}), got {self.rho_minus}")
+        require(self.detection_torque in DETECTION_TORQUES, "detection_torque",
+                f"must be one of {DETECTION_TORQUES}, got '{self.detection_torque}'")
+        require(self.position_model in POSITION_MODELS, "position_model",
+                f"must be one of {POSITION_MODELS}, got '{self.position_model}'")
+        require(0 <= self.gate_probability < 1, "gate_probability", "must be in [0, 1)")
+        require(self.torque_input.kind in ("", "actuator", "external"), "torque_input.kind",
+                f"must be '', 'actuator' or 'external', got '{self.torque_input.kind}'")
+        require(self.torque_input.sign in (1.0, -1.0), "torque_input.sign", "must be +1 or -1")

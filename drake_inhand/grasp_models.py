@@ -1,0 +1,530 @@
+"""The paper's grasp models, eqs. (6), (8)–(13), (21)–(25), with analytic Jacobians: numpy only.
+
+Every function takes the kinematic quantities as arrays; the caller computes them with the
+estimator's own Drake plant (``model_plant.py``). Frames: P palm, O object, L a hand link;
+monogram names (``p_PCf``: finger contact point Cf in P). All SI: m, rad, N, N·m.
+
+Error state (DESIGN.md 3, perturbation convention of ``se3``: ``p ← p + δp``,
+``R ← Exp(δθ) R`` with δθ in P)::
+
+    y = [δp (3), δθ (3), block_1, …, block_n],   block_i = [ξ_i (2), f_i (force_dim)]
+
+``force_dim`` is 1 for the paper's normal force; a frictional hard-finger variant with a 3-D
+force per contact uses the same layout with ``force_dim = 3``. Each contact's block is
+contiguous, so adding or removing a contact inserts or deletes one slice
+(``contact_block_slice``). The paper's (1) lists all ξ and then all f; that is a permutation of
+this layout and changes nothing else.
+
+ξ_i is a local chart at the contact's anchor: ``p_OCi = surface(s_i + T_i ξ_i)``, re-anchored to
+``ξ_i = 0`` after every update, so the models are evaluated and linearised at ξ = 0 and
+``ContactKinematics.p_OCo`` is the anchor itself. Since the closest-point projection onto a
+smooth surface has the tangent projector as its derivative at a surface point,
+``∂p_OC/∂ξ = T`` holds exactly at ξ = 0 on curved surfaces too.
+
+Innovation convention of both joint position models: ``ν = z − h``. ``joint_position_model``
+returns ``h`` (so ``ν = q_meas − h_q``); ``joint_position_innovation_at_measurement`` returns
+``ν`` itself. In both, ``H = ∂h/∂δy``, i.e. ``∂ν/∂δy = −H``, and the EKF update is
+``δy = K ν`` with ``K = P̄ Hᵀ S⁻¹``.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from collections.abc import Sequence
+
+import numpy as np
+
+from drake_inhand.se3 import exp_so3, orthonormalize, skew
+
+POSE_DIM = 6  # [δp (3), δθ (3)]
+POSITION_SLICE = slice(0, 3)  # δp in the error state
+ROTATION_SLICE = slice(3, 6)  # δθ in the error state
+SURFACE_DIM = 2  # ξ_i: position on the object surface, local chart
+NORMAL_FORCE_DIM = 1  # the paper's scalar normal force f_i (point contact without friction)
+
+# Relative cut-off of the singular values of the stacked contact Jacobian J (3n, m) in J⁺.
+# J's singular values are metres of contact-point motion per radian, of the order of the link
+# lengths (0.02–0.2 m). A direction with σ < 1e-3 σ_max belongs to a finger near a singular
+# (stretched) pose: there a 1 mm mismatch of contact points maps to ≳5 rad of joint motion, far
+# outside where the linearisation holds. Dropping such directions makes them unobserved for one
+# step instead of wildly wrong. numpy's default (1e-15) would keep them.
+JACOBIAN_RCOND = 1e-3
+
+# Below this ratio |Jᵀn|² / ‖J‖²_F the normal is orthogonal (to 1e-3 in |a|/‖J‖) to every
+# motion of the finger point: the torques carry no information about the contact force.
+FORCE_OBSERVABILITY_RCOND = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# Error-state layout
+
+
+def contact_block_dim(force_dim: int = NORMAL_FORCE_DIM) -> int:
+    """Size of one contact's block [ξ_i (2), f_i (force_dim)]."""
+    return SURFACE_DIM + force_dim
+
+
+def state_dim(num_contacts: int, force_dim: int = NORMAL_FORCE_DIM) -> int:
+    """Size of the error state: 6 + num_contacts·(2 + force_dim)."""
+    return POSE_DIM + num_contacts * contact_block_dim(force_dim)
+
+
+def contact_block_slice(i: int, force_dim: int = NORMAL_FORCE_DIM) -> slice:
+    """Slice of contact i's whole block [ξ_i, f_i] in the error state."""
+    start = POSE_DIM + i * contact_block_dim(force_dim)
+    return slice(start, start + contact_block_dim(force_dim))
+
+
+def contact_position_slice(i: int, force_dim: int = NORMAL_FORCE_DIM) -> slice:
+    """Slice of ξ_i (2) in the error state."""
+    start = contact_block_slice(i, force_dim).start
+    return slice(start, start + SURFACE_DIM)
+
+
+def contact_force_slice(i: int, force_dim: int = NORMAL_FORCE_DIM) -> slice:
+    """Slice of f_i (force_dim) in the error state."""
+    block = contact_block_slice(i, force_dim)
+    return slice(block.start + SURFACE_DIM, block.stop)
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-contact kinematic inputs
+
+
+def tangent_basis(n: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis T of the plane orthogonal to the unit n; [T, n] right-handed."""
+    n = np.asarray(n, dtype=float)
+    # Start from the coordinate axis least aligned with n: well conditioned for every n.
+    helper = np.zeros(3)
+    helper[int(np.argmin(np.abs(n)))] = 1.0
+    t1 = np.cross(helper, n)
+    t1 /= np.linalg.norm(t1)
+    return np.column_stack([t1, np.cross(n, t1)])
+
+
+def _frozen_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    array = np.array(value, dtype=float)
+    if array.shape != shape:
+        raise ValueError(f"ContactKinematics.{name} has shape {array.shape}, expected {shape}")
+    array.flags.writeable = False
+    return array
+
+
+@dc.dataclass(frozen=True, eq=False)
+class ContactKinematics:
+    """What the models need to know about one contact, at the linearisation point.
+
+    Attributes
+    ----------
+    p_PCf : (3,) finger contact point Cf in P at the linearisation joint angles.
+    J_PCf : (3, m) translational Jacobian of Cf in P w.r.t. the hand's joint velocities.
+    p_OCo : (3,) contact point Co on the object surface in O: the anchor s_i (ξ_i = 0).
+    T_O : (3, 2) orthonormal tangent basis of the surface at Co, in O.
+    n_O : (3,) outward unit surface normal at Co, in O.
+    """
+
+    p_PCf: np.ndarray
+    J_PCf: np.ndarray
+    p_OCo: np.ndarray
+    T_O: np.ndarray
+    n_O: np.ndarray
+
+    def __post_init__(self):
+        J = np.asarray(self.J_PCf)
+        if J.ndim != 2 or J.shape[0] != 3:
+            raise ValueError(f"ContactKinematics.J_PCf has shape {J.shape}, expected (3, m)")
+        shapes = {"p_PCf": (3,), "J_PCf": J.shape, "p_OCo": (3,), "T_O": (3, 2), "n_O": (3,)}
+        for name, shape in shapes.items():
+            object.__setattr__(self, name, _frozen_array(getattr(self, name), shape, name))
+        frame = np.column_stack([self.T_O, self.n_O])
+        error = float(np.max(np.abs(frame.T @ frame - np.eye(3))))
+        if error > 1e-6:
+            raise ValueError(
+                "ContactKinematics: [T_O, n_O] must be orthonormal (unit normal, orthonormal "
+                f"tangents orthogonal to it); max |[T n]ᵀ[T n] − I| = {error:.2e}")
+
+    @property
+    def num_joints(self) -> int:
+        return self.J_PCf.shape[1]
+
+
+def finger_points(contacts: Sequence[ContactKinematics]) -> np.ndarray:
+    """(n, 3) finger contact points p_PCf."""
+    return np.array([c.p_PCf for c in contacts], dtype=float).reshape(len(contacts), 3)
+
+
+def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | None = None
+                     ) -> np.ndarray:
+    """(3n, m) the contacts' translational Jacobians stacked, rows 3i..3i+2 for contact i."""
+    m = _num_joints(contacts, num_joints)
+    if not contacts:
+        return np.zeros((0, m))
+    return np.vstack([c.J_PCf for c in contacts])
+
+
+def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -> int:
+    if contacts:
+        m = contacts[0].num_joints
+        for i, contact in enumerate(contacts):
+            if contact.num_joints != m:
+                raise ValueError(f"contact {i}: J_PCf has {contact.num_joints} columns, "
+                                 f"contact 0 has {m}; all contacts need the hand's m joints")
+        if num_joints is not None and num_joints != m:
+            raise ValueError(f"num_joints = {num_joints}, but J_PCf has {m} columns")
+        return m
+    if num_joints is None:
+        raise ValueError("no contacts: pass num_joints so that the result has the hand's size")
+    return num_joints
+
+
+# ---------------------------------------------------------------------------------------------
+# Motion model (6)
+
+
+def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Object twist that best explains the finger motion: (Gᵀ)⁺ J q̇, eq. (6), DESIGN.md 4.
+
+    With sticking contacts the finger point i moves with the object,
+    ``v_PCi = v_PO + ω_P × r_i = [I₃, −[r_i]×] [v_PO; ω_P]``, ``r_i = p_PCi − p_PO``. Stacking
+    gives ``Gᵀ [v; ω] = J q̇``, solved in the least-squares sense (minimum norm where Gᵀ is
+    rank deficient: one contact, or two, which leave the rotation about their line free).
+
+    Parameters
+    ----------
+    p_PO : (3,) object origin in P (the point whose velocity v_P is).
+    p_PCf : (n, 3) finger contact points in P.
+    J : (3n, m) stacked translational Jacobians of the finger points.
+    qdot : (m,) joint velocities (the paper's control u).
+
+    Returns
+    -------
+    v_P : (3,) velocity of O's origin in P (m/s); w_P : (3,) angular velocity of O in P
+    (rad/s). Both zero without contacts: the object is assumed to move with the palm.
+    """
+    p_PCf = np.asarray(p_PCf, dtype=float).reshape(-1, 3)
+    n = p_PCf.shape[0]
+    if n == 0:
+        return np.zeros(3), np.zeros(3)
+    J = np.asarray(J, dtype=float)
+    if J.shape[0] != 3 * n:
+        raise ValueError(f"J has {J.shape[0]} rows, expected 3·{n} for {n} contact points")
+    G_T = np.zeros((3 * n, 6))
+    for i, r in enumerate(p_PCf - np.asarray(p_PO, dtype=float)):
+        G_T[3 * i:3 * i + 3, :3] = np.eye(3)
+        G_T[3 * i:3 * i + 3, 3:] = -skew(r)
+    twist = np.linalg.lstsq(G_T, J @ np.asarray(qdot, dtype=float), rcond=None)[0]
+    return twist[:3], twist[3:]
+
+
+def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.ndarray,
+                 dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pose after moving with the twist for dt: ``p + v Δt``, ``Exp(ω Δt) R`` (eq. 14).
+
+    ξ and f are unchanged by the prediction. Its error-state Jacobian is taken as F ≈ I: the
+    dependence of the twist (through r_i and the contacts) on y is neglected, as in the paper;
+    the process noise Q stands for that and for rolling and slipping.
+
+    Returns
+    -------
+    R_PO : (3, 3), p_PO : (3,)
+    """
+    R = orthonormalize(exp_so3(np.asarray(w_P, dtype=float) * dt) @ np.asarray(R_PO))
+    return R, np.asarray(p_PO, dtype=float) + np.asarray(v_P, dtype=float) * dt
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact points on the object (9)
+
+
+def object_contact_points(R_PO: np.ndarray, p_PO: np.ndarray,
+                          contacts: Sequence[ContactKinematics]) -> np.ndarray:
+    """(n, 3) contact points on the object in P: ``c_o,i = p_PO + R_PO p_OCo,i``."""
+    if not contacts:
+        return np.zeros((0, 3))
+    p_OCo = np.array([c.p_OCo for c in contacts])
+    return np.asarray(p_PO, dtype=float) + p_OCo @ np.asarray(R_PO).T
+
+
+def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactKinematics],
+                                   force_dim: int = NORMAL_FORCE_DIM) -> np.ndarray:
+    """(3n, dim) ∂c_o/∂δy, rows 3i..3i+2 for contact i, dim = state_dim(n, force_dim).
+
+    ``∂c_o,i/∂δp = I``, ``∂c_o,i/∂δθ = −[R s_i]×`` (left perturbation, s_i = p_OCo,i),
+    ``∂c_o,i/∂ξ_i = R T_i``; the forces do not move the points.
+    """
+    R_PO = np.asarray(R_PO)
+    n = len(contacts)
+    H = np.zeros((3 * n, state_dim(n, force_dim)))
+    for i, contact in enumerate(contacts):
+        rows = slice(3 * i, 3 * i + 3)
+        H[rows, POSITION_SLICE] = np.eye(3)
+        H[rows, ROTATION_SLICE] = -skew(R_PO @ contact.p_OCo)
+        H[rows, contact_position_slice(i, force_dim)] = R_PO @ contact.T_O
+    return H
+
+
+# ---------------------------------------------------------------------------------------------
+# Joint position model (8)
+
+
+def _pinv(J: np.ndarray, rcond: float) -> np.ndarray:
+    if J.shape[0] == 0:
+        return np.zeros((J.shape[1], 0))
+    return np.linalg.pinv(J, rcond=rcond)
+
+
+def joint_position_model(q_hat_prev: np.ndarray, R_PO: np.ndarray, p_PO: np.ndarray,
+                         contacts: Sequence[ContactKinematics], *,
+                         force_dim: int = NORMAL_FORCE_DIM, rcond: float = JACOBIAN_RCOND
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (8): the joint positions that bring the fingers onto the estimated object points.
+
+    ``ĥ_q = q̂_prev + J⁺ (c_o(y) − c_f(q̂_prev))``, ``H_q = J⁺ ∂c_o/∂δy`` (exact given J: J and
+    c_f are evaluated at q̂_prev, which does not depend on y). Innovation ``ν = q_meas − ĥ_q``.
+
+    Joints whose columns of J are zero (links without contact) get ``ĥ_q = q̂_prev`` and zero
+    rows of H; the caller puts the measured values into q̂_prev there (DESIGN.md 5), so their
+    innovation is zero.
+
+    Parameters
+    ----------
+    q_hat_prev : (m,) the model's previous joint estimate, the linearisation point.
+    R_PO : (3, 3), p_PO : (3,) the estimated (predicted) object pose.
+    contacts : n contacts, kinematics (p_PCf, J_PCf) evaluated at q_hat_prev.
+    rcond : relative singular-value cut-off of J⁺ (see JACOBIAN_RCOND).
+
+    Returns
+    -------
+    h_q : (m,), H_q : (m, state_dim(n, force_dim))
+    """
+    q_hat_prev = np.asarray(q_hat_prev, dtype=float)
+    J = stacked_jacobian(contacts, num_joints=q_hat_prev.shape[0])
+    J_pinv = _pinv(J, rcond)
+    mismatch = (object_contact_points(R_PO, p_PO, contacts) - finger_points(contacts)).ravel()
+    H_c = object_contact_points_jacobian(R_PO, contacts, force_dim)
+    return q_hat_prev + J_pinv @ mismatch, J_pinv @ H_c
+
+
+def joint_position_innovation_at_measurement(
+        R_PO: np.ndarray, p_PO: np.ndarray, contacts: Sequence[ContactKinematics], *,
+        num_joints: int | None = None, force_dim: int = NORMAL_FORCE_DIM,
+        rcond: float = JACOBIAN_RCOND) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (8) linearised at the measurement (q̂_prev := q_meas): returns the innovation.
+
+    ``ν = J⁺ (c_f(q_meas) − c_o(y))``: the pseudo-measurement "joint displacement that would
+    bring the measured finger points onto the estimated object points", with the sign of
+    ``z − h`` (it equals ``q_meas − ĥ_q`` of ``joint_position_model`` evaluated at q_meas), and
+    ``H = J⁺ ∂c_o/∂δy`` (so ``∂ν/∂δy = −H``). Update: ``δy = K ν``.
+
+    Parameters
+    ----------
+    R_PO : (3, 3), p_PO : (3,) the estimated (predicted) object pose.
+    contacts : n contacts, kinematics (p_PCf, J_PCf) evaluated at the measured q.
+    num_joints : m, needed only when there are no contacts.
+
+    Returns
+    -------
+    innovation : (m,), H : (m, state_dim(n, force_dim))
+    """
+    J = stacked_jacobian(contacts, num_joints)
+    J_pinv = _pinv(J, rcond)
+    mismatch = (finger_points(contacts) - object_contact_points(R_PO, p_PO, contacts)).ravel()
+    H_c = object_contact_points_jacobian(R_PO, contacts, force_dim)
+    return J_pinv @ mismatch, J_pinv @ H_c
+
+
+# ---------------------------------------------------------------------------------------------
+# Joint torque model (12), (13)
+
+
+def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces: np.ndarray,
+                 *, num_joints: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. (12)–(13), point contact without friction: ``ĥ_τ = Σ_i J_iᵀ n_i f_i``.
+
+    ``n_i = R_PO n_O,i`` is the object's outward normal in P, so ``λ_i = f_i n_i`` is the force
+    the object exerts on the finger and ĥ_τ is the generalized force it causes on the hand
+    (the τ_ext of ``external_torque_from_actuator``).
+
+    Jacobian: ``∂/∂f_i = J_iᵀ n_i``, ``∂/∂δθ = Σ_i J_iᵀ (−[n_i]×) f_i`` (n_i ← n_i + δθ × n_i),
+    ``∂/∂δp = 0``. ``∂/∂ξ_i = 0``: the change of the normal with ξ (surface curvature, of size
+    ``J_iᵀ R T_i f_i / ρ`` on a sphere of radius ρ) is neglected, and so is ``∂J/∂y``.
+
+    Parameters
+    ----------
+    R_PO : (3, 3) estimated object rotation.
+    contacts : n contacts with J_PCf at the linearisation joint angles.
+    forces : (n,) normal forces f_i (N).
+    num_joints : m, needed only when there are no contacts.
+
+    Returns
+    -------
+    h_tau : (m,), H_tau : (m, state_dim(n, 1))
+    """
+    R_PO = np.asarray(R_PO)
+    forces = np.asarray(forces, dtype=float).reshape(-1)
+    n = len(contacts)
+    if forces.shape[0] != n:
+        raise ValueError(f"forces has {forces.shape[0]} entries, expected one per contact ({n})")
+    m = _num_joints(contacts, num_joints)
+    h = np.zeros(m)
+    H = np.zeros((m, state_dim(n, NORMAL_FORCE_DIM)))
+    for i, (contact, f) in enumerate(zip(contacts, forces, strict=True)):
+        n_P = R_PO @ contact.n_O
+        a = contact.J_PCf.T @ n_P
+        h += a * f
+        H[:, ROTATION_SLICE] -= f * (contact.J_PCf.T @ skew(n_P))
+        H[:, contact_force_slice(i, NORMAL_FORCE_DIM)] = a[:, None]
+    return h, H
+
+
+# ---------------------------------------------------------------------------------------------
+# Finger contact point (11)
+
+
+def sphere_finger_point(p_LSc: np.ndarray, radius: float, n_L: np.ndarray) -> np.ndarray:
+    """Eq. (11) for a sphere tip: the point whose outward link normal is −n, ``p_LSc − r n_L``.
+
+    Parameters
+    ----------
+    p_LSc : (3,) sphere centre in the link frame L.
+    radius : sphere radius (m).
+    n_L : (3,) the object's outward unit normal at the contact, expressed in L.
+
+    Returns
+    -------
+    p_LCf : (3,) finger contact point in L.
+
+    For other link shapes (boxes, meshes) the caller takes the point of the link geometry
+    nearest to the object point c_o (a signed-distance query, or ``box_finger_point``): the
+    support point of a box in −n jumps between vertices when a face touches.
+    """
+    n_L = np.asarray(n_L, dtype=float)
+    return np.asarray(p_LSc, dtype=float) - radius * n_L / np.linalg.norm(n_L)
+
+
+def box_finger_point(p_LBo: np.ndarray, R_LB: np.ndarray, half_extents: np.ndarray,
+                     p_LCo: np.ndarray) -> np.ndarray:
+    """(3,) point of a box's surface nearest to the object point Co, in L.
+
+    Parameters
+    ----------
+    p_LBo : (3,) box centre in L; R_LB : (3, 3) box orientation in L; half_extents : (3,).
+    p_LCo : (3,) object contact point c_o expressed in L.
+
+    Outside the box this is the clamped point; inside (penetration) the projection onto the
+    nearest face.
+    """
+    R_LB = np.asarray(R_LB, dtype=float)
+    half = np.asarray(half_extents, dtype=float)
+    p_B = R_LB.T @ (np.asarray(p_LCo, dtype=float) - np.asarray(p_LBo, dtype=float))
+    nearest = np.clip(p_B, -half, half)
+    if np.all(np.abs(p_B) < half):
+        axis = int(np.argmin(half - np.abs(p_B)))
+        nearest[axis] = np.copysign(half[axis], p_B[axis])
+    return np.asarray(p_LBo, dtype=float) + R_LB @ nearest
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact detection (21)–(23) and loss (25)
+
+
+@dc.dataclass(frozen=True)
+class ContactThresholds:
+    """Thresholds of the contact heuristic ``w = f / sqrt(max(d, d_floor))``, eqs. (22), (25).
+
+    A contact is added when ``f > f_min`` and ``w > rho_plus``, removed when ``w < rho_minus``;
+    ``rho_minus < rho_plus`` is the hysteresis that keeps contacts from chattering.
+    """
+
+    # Weight above which a link without contact is taken to touch (N/√m).
+    rho_plus: float
+    # Weight below which an existing contact is dropped (N/√m), below rho_plus.
+    rho_minus: float
+    # Gaps (m) at or below this count as touching; keeps √d away from zero and penetration.
+    d_floor: float
+    # Smallest normal force (N) that may start a contact.
+    f_min: float
+
+    def __post_init__(self):
+        if not self.rho_minus < self.rho_plus:
+            raise ValueError(f"ContactThresholds: rho_minus ({self.rho_minus}) must be below "
+                             f"rho_plus ({self.rho_plus}) for hysteresis")
+        if not self.d_floor > 0:
+            raise ValueError(f"ContactThresholds: d_floor must be positive, got {self.d_floor}")
+
+
+def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray,
+                             rcond: float = FORCE_OBSERVABILITY_RCOND) -> float:
+    """Eq. (23): ``f = (Jᵀ n)⁺ τ = aᵀτ / aᵀa`` with ``a = Jᵀ n``.
+
+    The normal force (N) along the object's outward normal n_P that best explains the joint
+    torque τ (the external torque, or the residual τ − ĥ_τ that existing contacts leave).
+    Positive when the object pushes the finger. 0 when ``aᵀa ≤ rcond ‖J‖²_F``: the normal is
+    orthogonal to every motion of the finger point and τ says nothing about f.
+
+    Parameters
+    ----------
+    J_PCf : (3, m) translational Jacobian of the candidate finger point; n_P : (3,) unit;
+    tau : (m,) joint torques (N·m).
+    """
+    J_PCf = np.asarray(J_PCf, dtype=float)
+    a = J_PCf.T @ np.asarray(n_P, dtype=float)
+    a_squared = float(a @ a)
+    if a_squared <= rcond * float(np.sum(J_PCf * J_PCf)) or a_squared == 0.0:
+        return 0.0
+    return float(a @ np.asarray(tau, dtype=float)) / a_squared
+
+
+def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:
+    """Gap along the normal ``d = n·(c_f − c_o)`` (m), positive when the finger is outside.
+
+    Shapes (3,) or (n, 3) for all three arguments; returns a float or (n,).
+    """
+    d = np.einsum("...i,...i->...", np.asarray(n_P, dtype=float),
+                  np.asarray(p_PCf_meas, dtype=float) - np.asarray(c_o, dtype=float))
+    return float(d) if np.ndim(d) == 0 else d
+
+
+def contact_weight(f, d, d_floor: float):
+    """Eqs. (22), (25): ``w = f / sqrt(max(d, d_floor))`` (N/√m); float, or array for arrays."""
+    if not d_floor > 0:
+        raise ValueError(f"d_floor must be positive, got {d_floor}")
+    w = np.asarray(f, dtype=float) / np.sqrt(np.maximum(d, d_floor))
+    return float(w) if w.ndim == 0 else w
+
+
+def should_add(f: float, w: float, f_min: float, rho_plus: float) -> bool:
+    """Eq. (21)–(22): add a contact when ``f > f_min`` and ``w > ρ₊``."""
+    return bool(f > f_min and w > rho_plus)
+
+
+def should_remove(w: float, rho_minus: float) -> bool:
+    """Eq. (25): remove a contact when ``w < ρ₋`` (kept in between ρ₋ and ρ₊)."""
+    return bool(w < rho_minus)
+
+
+# ---------------------------------------------------------------------------------------------
+# Torque conversion (DESIGN.md 5)
+
+
+def external_torque_from_actuator(tau_act: np.ndarray, tau_g: np.ndarray, v: np.ndarray,
+                                  damping: np.ndarray, sign: float = 1.0) -> np.ndarray:
+    """(m,) joint torque caused by contacts from actuator torque, quasi-statically.
+
+    Drake's equations of motion put gravity on the right-hand side:
+    ``M v̇ + C v = τ_g + τ_act − D v + τ_ext`` with ``τ_g = CalcGravityGeneralizedForces``.
+    Quasi-static (``M v̇ + C v ≈ 0``): ``τ_ext = −(sign·τ_act + τ_g − D v)``.
+
+    ``sign`` is the source's actuator-torque convention relative to Drake's actuation (+1: the
+    reported torque is Drake's actuation; −1: reported with the opposite sign); it multiplies
+    τ_act only, since τ_g and D v come from the model. Pass zeros for τ_g or D to leave gravity
+    or damping uncompensated (a source that compensates them already).
+
+    Parameters
+    ----------
+    tau_act : (m,) actuator torque (N·m); tau_g : (m,) the model's gravity generalized forces;
+    v : (m,) joint velocities (rad/s); damping : (m,) joint damping D (N·m·s/rad).
+    """
+    return -(sign * np.asarray(tau_act, dtype=float) + np.asarray(tau_g, dtype=float)
+             - np.asarray(damping, dtype=float) * np.asarray(v, dtype=float))

@@ -1,0 +1,275 @@
+"""One step of the in-hand EKF: predict, update, re-anchor, drop and add contacts.
+
+The maths lives in ``ekf.py`` (numpy) and ``grasp_models.py`` (the paper's models); the
+geometry comes from the estimator's own ``EstimatorModel``. This module glues them together
+on a plain ``FilterState``; the LeafSystem in ``estimator.py`` only unpacks its context.
+
+Prediction uses the measured joint displacement since the last step, ``J Δq``, in place of the
+paper's ``J q̇ Δt``: over a 50 ms step one velocity sample says little about the motion.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_inhand import ekf
+from drake_inhand import grasp_models as gm
+from drake_inhand.estimator_config import EstimatorConfig
+from drake_inhand.model_plant import EstimatorModel
+from drake_inhand.se3 import exp_so3, orthonormalize
+
+# Components of a contact's block in the error state: ξ (2) and the normal force (1).
+FORCE_DIM = 1
+BLOCK = 2 + FORCE_DIM
+# Events kept in the state; older ones are only counted (the state must not grow).
+RECENT_EVENTS = 32
+
+
+@dc.dataclass
+class Contact:
+    """One estimated contact between a hand link and the object."""
+
+    link: int  # index into EstimatorModel.link_names
+    p_OCo: np.ndarray  # (3,) anchor on the object surface, in O
+    n_O: np.ndarray  # (3,) outward surface normal at the anchor, in O
+    T_O: np.ndarray  # (3, 2) tangent basis at the anchor, in O
+    p_LCf: np.ndarray  # (3,) the touching point of the link, in its body frame L
+    force: float  # normal force (N), ≥ 0
+
+
+@dc.dataclass(frozen=True)
+class ContactEvent:
+    time: float
+    kind: str  # "added" or "removed"
+    link: str
+    weight: float
+
+
+@dc.dataclass
+class FilterState:
+    R_PO: np.ndarray  # (3, 3)
+    p_PO: np.ndarray  # (3,)
+    P: np.ndarray  # (6 + 3n, 6 + 3n) error-state covariance
+    Q_c: np.ndarray  # same shape: process noise density (per second)
+    contacts: list[Contact] = dc.field(default_factory=list)
+    q_prev: np.ndarray | None = None  # measured q of the last accepted step
+    t_prev: float | None = None
+    rejected_samples: int = 0
+    rejected_updates: int = 0
+    contacts_added: int = 0
+    contacts_removed: int = 0
+    steps: int = 0
+    nis: float = 0.0
+    nis_dof: int = 0
+    # Wall time (s) of the last step: instrumentation, not part of the estimate.
+    step_time_s: float = 0.0
+    recent_events: list[ContactEvent] = dc.field(default_factory=list)
+
+    @property
+    def time(self) -> float:
+        """Time of the measurement of the last accepted step (NaN before the first)."""
+        return float("nan") if self.t_prev is None else self.t_prev
+
+    @property
+    def X_PO(self) -> RigidTransform:
+        return RigidTransform(RotationMatrix(self.R_PO), self.p_PO)
+
+
+def tangent_basis(n: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis of the plane normal to the unit vector n."""
+    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1)
+    return np.column_stack([e1, np.cross(n, e1)])
+
+
+def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorConfig):
+    Q_c = np.diag([config.q_translation] * 3 + [config.q_rotation] * 3)
+    return FilterState(R_PO=X_PO.rotation().matrix().copy(), p_PO=X_PO.translation().copy(),
+                       P=np.array(P_pose, dtype=float), Q_c=Q_c)
+
+
+class InHandFilter:
+    """The estimator's step function over a FilterState (mutated in place by ``step``)."""
+
+    def __init__(self, model: EstimatorModel, config: EstimatorConfig, sigma_q: float,
+                 sigma_tau: float, torque_kind: str):
+        self.model = model
+        self.config = config
+        self.torque_kind = config.torque_input.kind or torque_kind
+        self.r_q = sigma_q**2 + config.sigma_q_model**2
+        self.r_tau = sigma_tau**2 + config.sigma_tau_model**2
+        self.thresholds = gm.ContactThresholds(
+            rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
+            f_min=config.f_min)
+        self._gates: dict[int, float] = {}
+
+    # -- inputs -------------------------------------------------------------------------
+    def sample_problem(self, q, v, tau) -> str:
+        """Why a sample cannot be used ('' if it can)."""
+        m = self.model.num_joints
+        for name, value in (("q", q), ("v", v), ("tau", tau)):
+            if value is None or np.shape(value) != (m,):
+                return f"{name} has shape {np.shape(value)}, expected ({m},)"
+            if not np.all(np.isfinite(value)):
+                return f"{name} is not finite"
+        return ""
+
+    def external_torque(self, v, tau) -> np.ndarray:
+        """τ_ext from the input torque; needs the model at the measured q."""
+        if self.torque_kind == "external":
+            return np.asarray(tau, dtype=float)
+        settings = self.config.torque_input
+        tau_g = self.model.gravity_torques() if settings.compensate_gravity else 0.0 * v
+        damping = self.model.joint_damping if settings.compensate_damping else 0.0 * v
+        return gm.external_torque_from_actuator(tau, tau_g, v, damping, settings.sign)
+
+    def gate(self, dof: int) -> float | None:
+        if self.config.gate_probability <= 0:
+            return None
+        if dof not in self._gates:
+            self._gates[dof] = ekf.chi2_gate(dof, self.config.gate_probability)
+        return self._gates[dof]
+
+    # -- the step -----------------------------------------------------------------------
+    def step(self, state: FilterState, t: float, q, v, tau) -> None:
+        problem = self.sample_problem(q, v, tau)
+        if problem:
+            state.rejected_samples += 1
+            return
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        dt = 0.0 if state.t_prev is None else max(t - state.t_prev, 0.0)
+        self.predict(state, q, dt)
+        self.model.set_configuration(q, state.X_PO)
+        tau_ext = self.external_torque(v, tau)
+        self.update(state, q, tau_ext)
+        self.drop_contacts(state, t, q)
+        self.add_contacts(state, t, tau_ext)
+        state.q_prev, state.t_prev = q, t
+        state.steps += 1
+
+    def kinematics(self, state: FilterState) -> list[gm.ContactKinematics]:
+        """Finger points, Jacobians and object anchors of the contacts at the model's q."""
+        if not state.contacts:
+            return []
+        positions, jacobian = self.model.finger_points(
+            [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
+        return [gm.ContactKinematics(p_PCf=positions[i], J_PCf=jacobian[3 * i: 3 * i + 3],
+                                     p_OCo=c.p_OCo, T_O=c.T_O, n_O=c.n_O)
+                for i, c in enumerate(state.contacts)]
+
+    def predict(self, state: FilterState, q: np.ndarray, dt: float) -> None:
+        if state.contacts and state.q_prev is not None:
+            # Finger motion over the step, at the previous joint angles.
+            self.model.set_configuration(state.q_prev, state.X_PO)
+            contacts = self.kinematics(state)
+            J = np.vstack([c.J_PCf for c in contacts])
+            v_dt, w_dt = gm.object_twist(state.p_PO, np.array([c.p_PCf for c in contacts]), J,
+                                         q - state.q_prev)
+            state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
+        state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
+
+    def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray) -> None:
+        if not state.contacts:
+            return
+        contacts = self.kinematics(state)
+        forces = np.array([c.force for c in state.contacts])
+        nu_q, H_q = gm.joint_position_innovation_at_measurement(
+            state.R_PO, state.p_PO, contacts)
+        h_tau, H_tau = gm.torque_model(state.R_PO, contacts, forces)
+        # Only joints that move a contact carry information about the state.
+        rows = np.flatnonzero(np.any(np.vstack([c.J_PCf for c in contacts]) != 0.0, axis=0))
+        innovation = np.concatenate([nu_q[rows], (tau_ext - h_tau)[rows]])
+        H = np.vstack([H_q[rows], H_tau[rows]])
+        R = np.diag(np.concatenate([np.full(len(rows), self.r_q),
+                                    np.full(len(rows), self.r_tau)]))
+        result = ekf.update(state.P, innovation, H, R, self.gate(len(innovation)))
+        state.nis, state.nis_dof = result.nis, result.dof
+        if not result.accepted:
+            state.rejected_updates += 1
+            return
+        state.P = result.P
+        self.apply_correction(state, result.delta, q)
+
+    def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
+        state.p_PO = state.p_PO + delta[:3]
+        state.R_PO = orthonormalize(exp_so3(delta[3:6]) @ state.R_PO)
+        # Re-anchoring queries the object's surface at its corrected pose.
+        self.model.set_configuration(q, state.X_PO)
+        for i, contact in enumerate(state.contacts):
+            block = delta[6 + BLOCK * i: 6 + BLOCK * (i + 1)]
+            contact.force = max(contact.force + block[2], 0.0)
+            self.reanchor(state, contact, contact.p_OCo + contact.T_O @ block[:2])
+
+    def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> None:
+        """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11)."""
+        p_PQ = state.R_PO @ p_OQ + state.p_PO
+        surface, finger = self.model.nearest_surface_points(p_PQ, contact.link)
+        if surface is None:
+            return
+        contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
+        contact.n_O = state.R_PO.T @ surface.n_P
+        contact.T_O = tangent_basis(contact.n_O)
+        if finger is not None:
+            contact.p_LCf = finger
+
+    def drop_contacts(self, state: FilterState, t: float, q: np.ndarray) -> None:
+        if not state.contacts:
+            return
+        contacts = self.kinematics(state)
+        keep = []
+        for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
+            c_o = state.R_PO @ kin.p_OCo + state.p_PO
+            gap = gm.contact_gap(kin.p_PCf, c_o, state.R_PO @ kin.n_O)
+            weight = gm.contact_weight(contact.force, gap, self.thresholds.d_floor)
+            if gm.should_remove(weight, self.thresholds.rho_minus):
+                self.log_event(state, t, "removed", contact.link, weight)
+            else:
+                keep.append(i)
+        if len(keep) == len(state.contacts):
+            return
+        dropped = [i for i in range(len(state.contacts)) if i not in keep]
+        indices = np.concatenate([np.arange(6 + BLOCK * i, 6 + BLOCK * (i + 1)) for i in dropped])
+        state.P, state.Q_c = ekf.remove(state.P, state.Q_c, indices)
+        state.contacts = [state.contacts[i] for i in keep]
+        state.contacts_removed += len(dropped)
+
+    def add_contacts(self, state: FilterState, t: float, tau_ext: np.ndarray) -> None:
+        touching = {c.link for c in state.contacts}
+        candidates = [d for d in self.model.link_object_distances(self.config.detection_distance)
+                      if d.link not in touching]
+        if not candidates:
+            return
+        if self.config.detection_torque == "residual" and state.contacts:
+            forces = np.array([c.force for c in state.contacts])
+            h_tau, _ = gm.torque_model(state.R_PO, self.kinematics(state), forces)
+            signal = tau_ext - h_tau
+        else:
+            signal = tau_ext
+        _, jacobian = self.model.finger_points([d.link for d in candidates],
+                                               np.array([d.p_LCf for d in candidates]))
+        config = self.config
+        for k, candidate in enumerate(candidates):
+            force = gm.normal_force_from_torque(jacobian[3 * k: 3 * k + 3], candidate.n_P, signal)
+            weight = gm.contact_weight(force, candidate.distance, self.thresholds.d_floor)
+            if not gm.should_add(force, weight, self.thresholds.f_min, self.thresholds.rho_plus):
+                continue
+            n_O = state.R_PO.T @ candidate.n_P
+            state.contacts.append(Contact(
+                link=candidate.link, p_OCo=state.R_PO.T @ (candidate.p_PCo - state.p_PO),
+                n_O=n_O, T_O=tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force))
+            state.P, state.Q_c = ekf.augment(
+                state.P, state.Q_c,
+                np.diag([config.initial_sigma_contact_position**2] * 2
+                        + [config.initial_sigma_force**2]),
+                np.diag([config.q_contact_position] * 2 + [config.q_force]))
+            state.contacts_added += 1
+            self.log_event(state, t, "added", candidate.link, weight)
+
+    def log_event(self, state: FilterState, t: float, kind: str, link: int, weight: float):
+        event = ContactEvent(t, kind, self.model.link_names[link], float(weight))
+        state.recent_events = (state.recent_events + [event])[-RECENT_EVENTS:]

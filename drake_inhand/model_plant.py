@@ -1,0 +1,181 @@
+"""The estimator's own model of hand and object: kinematics, Jacobians and signed distance.
+
+It is built from the same scenario as the simulator but never shares its state: the hand is
+welded with its palm frame P at the origin of this model's world (so W ≡ P here), and the
+object is a free body placed at the *estimated* pose. One scratch context serves every query.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_inhand import models
+from drake_inhand.scenario import Scenario
+from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directives, hand_joints
+
+
+@dc.dataclass(frozen=True)
+class LinkObjectDistance:
+    """Closest points between one hand link and the object (all in P unless named)."""
+
+    link: int  # index into EstimatorModel.link_names
+    distance: float  # m, negative when penetrating
+    p_PCf: np.ndarray  # (3,) witness point on the link
+    p_LCf: np.ndarray  # (3,) the same point in the link's body frame L
+    p_PCo: np.ndarray  # (3,) witness point on the object
+    n_P: np.ndarray  # (3,) outward unit normal of the object at the contact
+
+
+@dc.dataclass(frozen=True)
+class SurfacePoint:
+    """The nearest point N of the object's surface to a query point, in P."""
+
+    p_PN: np.ndarray  # (3,)
+    n_P: np.ndarray  # (3,) outward unit normal (signed-distance gradient)
+    distance: float  # m, signed distance of the query point
+
+
+class EstimatorModel:
+    """Hand (welded, P at the origin) + free object in a plant with a SceneGraph.
+
+    Parameters
+    ----------
+    scenario : the hand and object models and the hand's place in the world (for gravity).
+    """
+
+    def __init__(self, scenario: Scenario):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+        R_WP = scenario.hand.X_WP.GetDeterministicValue().rotation().matrix()
+        plant.mutable_gravity_field().set_gravity_vector(R_WP.T @ np.asarray(scenario.gravity_W))
+        parser = Parser(plant)
+        models.configure_parser(parser)
+        ProcessModelDirectives(
+            hand_directives(scenario, RigidTransform(), RigidTransform()), parser)
+        plant.Finalize()
+        self._diagram = builder.Build()
+        self._plant = plant
+        self._scene_graph = scene_graph
+        hand = plant.GetModelInstanceByName(HAND)
+        joints = hand_joints(plant, hand)
+        self.joint_names = [joint.name() for joint in joints]
+        self._hand = hand
+        self._v_indices = np.array([joint.velocity_start() for joint in joints])
+        self.joint_damping = np.array([joint.default_damping() for joint in joints])
+        self._object_body = plant.GetBodyByName(scenario.object.body,
+                                                plant.GetModelInstanceByName(OBJECT))
+        links = collision_bodies(plant, scene_graph, hand)
+        self.link_names = [body.name() for body in links]
+        # Links welded to the palm put no torque on any joint: contacts there are invisible.
+        welded = {body.index() for body in plant.GetBodiesWeldedTo(
+            plant.GetBodyByName(scenario.hand.palm_body, hand))}
+        self.link_is_felt = [body.index() not in welded for body in links]
+        self._link_bodies = links
+        self._link_frames = [body.body_frame() for body in links]
+        inspector = scene_graph.model_inspector()
+        self._geometry_link = {}
+        for i, body in enumerate(links):
+            for geometry in plant.GetCollisionGeometriesForBody(body):
+                self._geometry_link[geometry] = i
+        self._object_geometries = set(plant.GetCollisionGeometriesForBody(self._object_body))
+        self._X_BG = {g: inspector.GetPoseInFrame(g)
+                      for g in list(self._geometry_link) + list(self._object_geometries)}
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
+        scene_graph_context = scene_graph.GetMyMutableContextFromRoot(self._context)
+        # Only hand–object pairs matter; hand–hand pairs would cost time in every query.
+        hand_geometries = GeometrySet(list(self._geometry_link))
+        scene_graph.collision_filter_manager(scene_graph_context).Apply(
+            CollisionFilterDeclaration().ExcludeWithin(hand_geometries))
+        self._query_port = scene_graph.get_query_output_port()
+        self._scene_graph_context = scene_graph_context
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def link_frame(self, link: int):
+        return self._link_frames[link]
+
+    def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
+        """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
+        self._plant.SetPositions(self._plant_context, self._hand, q)
+        self._plant.SetFreeBodyPose(self._plant_context, self._object_body, X_PO)
+
+    def finger_points(self, links: list[int], p_LC: np.ndarray):
+        """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of link points.
+
+        Parameters
+        ----------
+        links : n link indices; p_LC : (n, 3) the points in their link frames.
+        """
+        world = self._plant.world_frame()
+        positions = np.empty((len(links), 3))
+        jacobian = np.empty((3 * len(links), self.num_joints))
+        for k, (link, p) in enumerate(zip(links, p_LC, strict=True)):
+            frame = self._link_frames[link]
+            positions[k] = self._plant.CalcPointsPositions(
+                self._plant_context, frame, p, world).ravel()
+            J = self._plant.CalcJacobianTranslationalVelocity(
+                self._plant_context, JacobianWrtVariable.kV, frame, p, world, world)
+            jacobian[3 * k: 3 * k + 3] = J[:, self._v_indices]
+        return positions, jacobian
+
+    def gravity_torques(self) -> np.ndarray:
+        """τ_g (m,) at the current configuration (Drake's sign: right-hand side of the dynamics)."""
+        tau = self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        return tau[self._v_indices]
+
+    def link_object_distances(self, max_distance: float) -> list[LinkObjectDistance]:
+        """Per hand link, its closest approach to the object if within ``max_distance``."""
+        query = self._query_port.Eval(self._scene_graph_context)
+        best: dict[int, LinkObjectDistance] = {}
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+            if pair.id_A in self._object_geometries:
+                object_id, link_id = pair.id_A, pair.id_B
+                p_GCo, p_GCf, n_W = pair.p_ACa, pair.p_BCb, -pair.nhat_BA_W
+            elif pair.id_B in self._object_geometries:
+                object_id, link_id = pair.id_B, pair.id_A
+                p_GCo, p_GCf, n_W = pair.p_BCb, pair.p_ACa, pair.nhat_BA_W
+            else:
+                continue
+            link = self._geometry_link.get(link_id)
+            if link is None or (link in best and best[link].distance <= pair.distance):
+                continue
+            X_WGf = query.GetPoseInWorld(link_id)
+            best[link] = LinkObjectDistance(
+                link=link, distance=pair.distance, p_PCf=X_WGf @ p_GCf,
+                p_LCf=self._X_BG[link_id] @ p_GCf,
+                p_PCo=query.GetPoseInWorld(object_id) @ p_GCo, n_P=np.asarray(n_W))
+        return [best[link] for link in sorted(best)]
+
+    def nearest_surface_points(self, p_PQ: np.ndarray, link: int, threshold: float = 0.05):
+        """The object's surface point nearest to Q, and the point of ``link`` nearest to Q.
+
+        Returns (SurfacePoint or None, p_LCf (3,) or None); None when nothing is within
+        ``threshold`` (m). Point queries use the true (non-convex) object surface.
+        """
+        query = self._query_port.Eval(self._scene_graph_context)
+        surface, finger = None, None
+        best_object, best_link = np.inf, np.inf
+        for result in query.ComputeSignedDistanceToPoint(p_PQ, threshold):
+            geometry = result.id_G
+            if geometry in self._object_geometries:
+                if abs(result.distance) < best_object:
+                    best_object = abs(result.distance)
+                    X_WG = query.GetPoseInWorld(geometry)
+                    gradient = np.asarray(result.grad_W)
+                    surface = SurfacePoint(X_WG @ result.p_GN,
+                                           gradient / np.linalg.norm(gradient), result.distance)
+            elif self._geometry_link.get(geometry) == link and result.distance < best_link:
+                best_link = result.distance
+                finger = self._X_BG[geometry] @ result.p_GN
+        return surface, finger
