@@ -1,7 +1,7 @@
 # Exp. 2 of the paper: a fingertip grasp of a brush. The hand grasps from above (palm down);
-# three fingertips press the top face of the handle and the thumb the bottom face. The brush
-# starts tilted and off-centre and turns until the fingertip forces balance; its heavy head
-# hangs outside the grasp.
+# three fingertips press one face of the handle and the thumb the opposite face. The brush
+# starts off-centre and turns until the fingertip forces balance; its heavy head hangs
+# outside the grasp.
 description: Fingertip grasp of a brush; it turns until the forces balance.
 duration: 2.5
 plant_config:
@@ -21,10 +21,11 @@ object:
   model: package://drake_inhand_models/objects/brush.sdf
   body: brush
   symmetry_axis_O: []
-  # The handle's long axis x_O along y_P, its thin side z_O along z_P, tilted.
+  # The handle's long axis x_O along y_P, its faces across the line along which the
+  # fingertips and the thumb squeeze.
   X_PO:
-    translation: [0.104, 0.06, -0.004]
-    rotation: !Rpy { deg: [10.0, 0.0, 85.0] }
+    translation: [0.096, 0.06, 0.0]
+    rotation: !Rpy { deg: [-38.0, 0.0, 90.0] }
 vision:
   translation_error: [-0.004, 0.004, 0.003]
   rotation_error_deg: [-2.0, 2.0, 1.5]
@@ -44,10 +45,10 @@ grasp:
     q: [0.0, 0.5, 0.4, 0.4,  0.0, 0.5, 0.4, 0.4,  0.0, 0.5, 0.4, 0.4,  1.3, 0.8, 0.2, 0.2]
   - phase: close
     time: 0.8
-    q: [0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  1.3, 0.7, 1.0, 0.0]
+    q: [0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  0.0, 1.0, 0.8, 0.8,  1.3, 0.7, 1.0, 0.0]
   - phase: hold
     time: 2.5
-    q: [0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  1.3, 0.7, 1.0, 0.0]
+    q: [0.0, 1.05, 0.85, 0.85,  0.0, 1.05, 0.85, 0.85,  0.0, 1.0, 0.8, 0.8,  1.3, 0.7, 1.0, 0.0]
 support:
   enabled: true
   release_time: 1.0

@@ -1,7 +1,8 @@
-# Exp. 3 of the paper: in-hand manipulation. The brush, held as in fingertip_grasp, is
-# rotated back and forth about the pinch axis z_P: the index fingertip moves out while the
-# ring fingertip moves in (proximal flexion traded against medial/distal), then the reverse,
-# with the thumb and middle fingertip as the pivot.
+# Exp. 3 of the paper: in-hand manipulation. Three fingertips and the thumb pinch the brush
+# from above (it rolls about its handle while the fingers close), then turn it back and forth
+# about the pinch axis z_P: the index fingertip moves out while the ring fingertip moves in
+# (proximal flexion traded against medial/distal), then the reverse, with the thumb and the
+# middle fingertip as the pivot.
 description: The brush, held by the fingertips, is rotated back and forth by the fingers.
 duration: 4.5
 plant_config:

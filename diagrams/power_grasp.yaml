@@ -1,6 +1,7 @@
-# Exp. 1 of the paper: a power grasp of a ketchup bottle. The bottle stands upright (its
-# axis z_O along the palm's y_P, which points up), 2 cm off the palm. All fingers wrap around
-# it with several links each; closing pulls it into the palm and tilts it.
+# Exp. 1 of the paper: a power grasp of a ketchup bottle. The bottle stands nearly upright
+# (its axis z_O along the palm's y_P, which points up, leaning 8° towards the palm), 3 cm off
+# the palm. All fingers wrap around it with several links each; closing pulls it into the
+# palm and tilts it.
 description: Power grasp of a bottle; it shifts and tilts while the hand closes.
 duration: 2.5
 plant_config:
@@ -21,8 +22,8 @@ object:
   body: bottle
   symmetry_axis_O: [0.0, 0.0, 1.0]
   X_PO:
-    translation: [0.05, -0.01, 0.02]
-    rotation: !Rpy { deg: [-90.0, 0.0, 0.0] }
+    translation: [0.06, -0.01, 0.025]
+    rotation: !Rpy { deg: [-90.0, 0.0, 8.0] }
 vision:
   translation_error: [0.004, -0.003, 0.003]
   rotation_error_deg: [2.0, -1.5, 1.0]

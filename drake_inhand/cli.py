@@ -19,6 +19,11 @@ def _simulate(args) -> int:
     meshcat = start_meshcat() if (args.meshcat or args.html) else None
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if args.no_estimator:
+        scenario.estimator.enabled = False
+    if args.estimator_period is not None:
+        scenario.estimator.period = args.estimator_period
+        scenario.estimator.validate(where)
     result = run_simulation(
         name, scenario, seed=args.seed, duration=args.duration, meshcat=meshcat,
         html=args.html, realtime_rate=1.0 if args.meshcat else 0.0,
@@ -30,6 +35,8 @@ def _simulate(args) -> int:
     print(f"  true object motion in the palm frame: {truth['displacement_mm']:.1f} mm, "
           f"{truth['rotation_deg']:.1f} deg (range about the main axis "
           f"{truth['rotation_range_deg']:.1f} deg)")
+    if "estimator" in summary:
+        _print_estimator(summary["estimator"], scenario.estimator.period)
     if args.log:
         args.log.parent.mkdir(parents=True, exist_ok=True)
         save_native_log(args.log, result.log)
@@ -43,6 +50,19 @@ def _simulate(args) -> int:
     if args.meshcat and sys.stdin.isatty():
         input("Meshcat is still serving; press Enter to quit. ")
     return 0
+
+
+def _print_estimator(est: dict, period: float) -> None:
+    kind = "tilt" if "final_tilt_error_deg" in est else "orientation"
+    print(f"  estimator ({1e3 * period:g} ms period): final error "
+          f"{est['final_position_error_mm']:.1f} mm, {est['final_orientation_error_deg']:.1f} deg "
+          f"{kind}; no tracking {est['no_tracking_position_error_mm']:.1f} mm, "
+          f"{est['no_tracking_orientation_error_deg']:.1f} deg")
+    print(f"  contacts: F1 {est['contact_f1']:.2f} (precision {est['contact_precision']:.2f}, "
+          f"recall {est['contact_recall']:.2f}), {est['contacts_added']} added, "
+          f"{est['contacts_removed']} removed; NEES mean {est['nees_mean']:.1f} "
+          f"({est['nees_dof']} dof); step {est['step_time_ms_median']:.2f} ms median; "
+          f"{est['rejected_samples']} samples rejected")
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -59,6 +79,9 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
     sim.add_argument("--log", type=Path, help="write the native .npz log")
     sim.add_argument("--summary", type=Path, help="write a JSON summary")
+    sim.add_argument("--no-estimator", action="store_true", help="simulate without the estimator")
+    sim.add_argument("--estimator-period", type=float, default=None,
+                     help="override the estimator's period (s)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
     return parser

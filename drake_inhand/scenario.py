@@ -91,6 +91,13 @@ class SupportConfig:
     ramp_duration: float = 0.2
 
 @dc.dataclass
+class CameraConfig:
+    # Where the Meshcat camera sits and what it looks at, both in the palm frame P (m).
+    position_P: list[float] = dc.field(default_factory=lambda: [0.32, 0.12, 0.16])
+    target_P: list[float] = dc.field(default_factory=lambda: [0.04, 0.0, 0.0])
+
+
+@dc.dataclass
 class Scenario:
     # What the scenario shows, one sentence.
     description: str = ""
@@ -107,6 +114,7 @@ class Scenario:
     support: SupportConfig = dc.field(default_factory=SupportConfig)
     sensor: JointSensorConfig = dc.field(default_factory=JointSensorConfig)
     estimator: EstimatorConfig = dc.field(default_factory=EstimatorConfig)
+    camera: CameraConfig = dc.field(default_factory=CameraConfig)
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message names the file and the field."""

@@ -62,7 +62,8 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
         raise ValueError(f"duration must be positive, got {duration} s")
     sim = build_simulation(scenario, seed=seed, meshcat=meshcat, where=where)
     if meshcat is not None:
-        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue())
+        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue(),
+                     scenario.camera.position_P, scenario.camera.target_P)
         if html is not None:
             sim.visualizer.StartRecording()
     simulator = Simulator(sim.diagram)

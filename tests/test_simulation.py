@@ -20,8 +20,9 @@ from drake_inhand.simulation import HAND, build_simulation, hand_joints
 
 SMOKE_DURATION = 0.3
 # The power grasp closes until 0.8 s; by 0.85 s the fingers press the bottle nearly at rest.
-PRESS_DURATION = 0.9
-PRESS_WINDOW_START = 0.85
+PRESS_DURATION = 1.5
+# The grasp has closed by 0.8 s and stands still once the support has let go (1.3 s).
+PRESS_WINDOW_START = 1.45
 SUMMARY_KEYS = {"scenario", "seed", "duration_s", "realtime_factor", "object_held", "truth"}
 TRUTH_KEYS = {"displacement_mm", "rotation_deg", "rotation_range_deg"}
 
@@ -300,8 +301,8 @@ def test_external_torque_is_minus_actuation_gravity_and_damping_when_pressing(
     # The fingers press: several links touch and contact torques reach 1.7 N·m.
     assert act.in_contact[window].sum(axis=1).min() >= 6
     assert np.abs(ext.tau[window]).max() > 1.0
-    # Measured 6.3e-4 N·m: the neglected M v̇ + C v of fingers still settling (checked in
-    # the next test). A flipped sign would be off by ~3 N·m, a missing tau_g by 0.09 N·m.
+    # Below 1e-3 N·m with the grasp standing still: what is left is the neglected M v̇ + C v
+    # (checked in the next test). A flipped sign would be off by ~3 N·m, a missing tau_g by 0.09 N·m.
     assert np.abs(ext.tau[window] - predicted[window]).max() < 1e-3
     assert np.abs(ext.tau[window] + predicted[window]).max() > 1.0
     assert np.abs(tau_g[window]).max() > 0.05
