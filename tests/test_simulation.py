@@ -302,7 +302,8 @@ def test_external_torque_is_minus_actuation_gravity_and_damping_when_pressing(
     assert act.in_contact[window].sum(axis=1).min() >= 6
     assert np.abs(ext.tau[window]).max() > 1.0
     # Below 1e-3 N·m with the grasp standing still: what is left is the neglected M v̇ + C v
-    # (checked in the next test). A flipped sign would be off by ~3 N·m, a missing tau_g by 0.09 N·m.
+    # (checked in the next test). A flipped sign would be off by ~3 N·m, a missing tau_g by
+    # 0.09 N·m.
     assert np.abs(ext.tau[window] - predicted[window]).max() < 1e-3
     assert np.abs(ext.tau[window] + predicted[window]).max() > 1.0
     assert np.abs(tau_g[window]).max() > 0.05
