@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.stats
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 
 def _symmetrise(A: np.ndarray) -> np.ndarray:
@@ -116,15 +118,20 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
         return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, S)
     if not all(np.isfinite(a).all() for a in (P, innovation, H, R)):
         return rejected("non-finite")
-    try:  # inputs are known finite here, so scipy need not check again
-        S_factor = scipy.linalg.cho_factor(S, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    # LAPACK's potrf/potrs directly: scipy's cho_factor/cho_solve wrappers cost more than
+    # the factorisation itself at these sizes, and the estimator runs this at 1 kHz.
+    S_factor, info = _potrf(S, lower=True, clean=False)
+    if info != 0:
         return rejected("not positive definite")
-    nis = float(innovation @ scipy.linalg.cho_solve(S_factor, innovation, check_finite=False))
+    PHt = P @ H.T
+    # One solve for both: S⁻¹ ν (for the NIS) and Kᵀ = S⁻¹ (P Hᵀ)ᵀ, never inverting S.
+    solved, info = _potrs(S_factor, np.column_stack([innovation, PHt.T]), lower=True)
+    if info != 0:
+        return rejected("not positive definite")
+    nis = float(innovation @ solved[:, 0])
     if gate is not None and nis > gate:
         return rejected("gate", nis)
-    # K = P Hᵀ S⁻¹, i.e. Kᵀ = S⁻¹ (P Hᵀ)ᵀ, solved with the factor rather than inverting S.
-    K = scipy.linalg.cho_solve(S_factor, (P @ H.T).T, check_finite=False).T
+    K = solved[:, 1:].T
     # Joseph form, as filterpy says: "P = (I-KH)P(I-KH)' + KRK' is more numerically stable
     # and works for non-optimal K": a sum of two PSD terms, where rounding in (I-KH)P can
     # leave a zero or negative variance (tests: a very accurate measurement).

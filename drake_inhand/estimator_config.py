@@ -3,7 +3,7 @@
 import dataclasses as dc
 
 DETECTION_TORQUES = ("residual", "raw")
-POSITION_MODELS = ("paper", "at_measurement")
+POSITION_MODELS = ("cartesian", "at_measurement")
 
 
 @dc.dataclass
@@ -52,9 +52,12 @@ class EstimatorConfig:
     # Torque signal for detection: "residual" (τ − ĥ_τ(y), what existing contacts leave
     # unexplained) or "raw" (the paper's τ).
     detection_torque: str = "residual"
-    # Joint position model: "paper" (eq. 8 at the previous joint estimate) or
-    # "at_measurement" (linearised at the measured joints).
-    position_model: str = "at_measurement"
+    # Joint position model: "cartesian" (finger and object contact points compared in P) or
+    # "at_measurement" (the paper's eq. 8 linearised at the measured joints: J⁺ of the same
+    # mismatch, in joint space).
+    position_model: str = "cartesian"
+    # Contact position model error (m): penetration, compliance, finger-point approximation.
+    sigma_contact_position: float = 0.001
     # NIS gate probability of the χ² test; 0 turns the gate off.
     gate_probability: float = 0.9999
     torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
@@ -66,7 +69,8 @@ class EstimatorConfig:
 
         require(0.001 <= self.period <= 0.1, "period", f"must be 1–100 ms, got {self.period} s")
         for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
-                      "sigma_q_model", "sigma_tau_model", "d_floor", "f_min",
+                      "sigma_q_model", "sigma_tau_model", "sigma_contact_position", "d_floor",
+                      "f_min",
                       "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")
         for field in ("initial_sigma_contact_position", "initial_sigma_force"):

@@ -93,17 +93,18 @@ def contact_force_slice(i: int, force_dim: int = NORMAL_FORCE_DIM) -> slice:
 
 def tangent_basis(n: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal basis T of the plane orthogonal to the unit n; [T, n] right-handed."""
-    n = np.asarray(n, dtype=float)
-    # Start from the coordinate axis least aligned with n: well conditioned for every n.
-    helper = np.zeros(3)
-    helper[int(np.argmin(np.abs(n)))] = 1.0
-    t1 = np.cross(helper, n)
-    t1 /= np.linalg.norm(t1)
-    return np.column_stack([t1, np.cross(n, t1)])
+    x, y, z = (float(c) for c in n)
+    # Cross n with the coordinate axis least aligned with it: well conditioned for every n.
+    # Written out because np.cross costs ~15 µs, and this runs per contact per step.
+    k = int(np.argmin((abs(x), abs(y), abs(z))))
+    t1 = (np.array([0.0, z, -y]), np.array([-z, 0.0, x]), np.array([y, -x, 0.0]))[k]
+    t1 /= np.sqrt(t1 @ t1)
+    t2 = np.array([y * t1[2] - z * t1[1], z * t1[0] - x * t1[2], x * t1[1] - y * t1[0]])
+    return np.column_stack([t1, t2])
 
 
 def _frozen_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
-    array = np.array(value, dtype=float)
+    array = np.array(value, dtype=float, copy=True)
     if array.shape != shape:
         raise ValueError(f"ContactKinematics.{name} has shape {array.shape}, expected {shape}")
     array.flags.writeable = False
@@ -130,14 +131,16 @@ class ContactKinematics:
     n_O: np.ndarray
 
     def __post_init__(self):
+        # Runs on the estimator's hot path (several contacts per step): cheap checks only.
         J = np.asarray(self.J_PCf)
         if J.ndim != 2 or J.shape[0] != 3:
             raise ValueError(f"ContactKinematics.J_PCf has shape {J.shape}, expected (3, m)")
         shapes = {"p_PCf": (3,), "J_PCf": J.shape, "p_OCo": (3,), "T_O": (3, 2), "n_O": (3,)}
         for name, shape in shapes.items():
             object.__setattr__(self, name, _frozen_array(getattr(self, name), shape, name))
-        frame = np.column_stack([self.T_O, self.n_O])
-        error = float(np.max(np.abs(frame.T @ frame - np.eye(3))))
+        t1, t2, n = self.T_O[:, 0], self.T_O[:, 1], self.n_O
+        error = max(abs(t1 @ t1 - 1.0), abs(t2 @ t2 - 1.0), abs(n @ n - 1.0),
+                    abs(t1 @ t2), abs(t1 @ n), abs(t2 @ n))
         if error > 1e-6:
             raise ValueError(
                 "ContactKinematics: [T_O, n_O] must be orthonormal (unit normal, orthonormal "

@@ -24,6 +24,8 @@ from drake_inhand.se3 import exp_so3, orthonormalize
 # Components of a contact's block in the error state: ξ (2) and the normal force (1).
 FORCE_DIM = 1
 BLOCK = 2 + FORCE_DIM
+# Contacts whose surface position moved less than this (m) keep their anchor.
+REANCHOR_DISTANCE = 1e-4
 # Events kept in the state; older ones are only counted (the state must not grow).
 RECENT_EVENTS = 32
 
@@ -76,14 +78,6 @@ class FilterState:
     @property
     def X_PO(self) -> RigidTransform:
         return RigidTransform(RotationMatrix(self.R_PO), self.p_PO)
-
-
-def tangent_basis(n: np.ndarray) -> np.ndarray:
-    """(3, 2) orthonormal basis of the plane normal to the unit vector n."""
-    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1)
-    return np.column_stack([e1, np.cross(n, e1)])
 
 
 def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorConfig):
@@ -146,9 +140,12 @@ class InHandFilter:
         self.predict(state, q, dt)
         self.model.set_configuration(q, state.X_PO)
         tau_ext = self.external_torque(v, tau)
-        self.update(state, q, tau_ext)
-        self.drop_contacts(state, t, q)
-        self.add_contacts(state, t, tau_ext)
+        contacts = self.kinematics(state)
+        self.update(state, q, tau_ext, contacts)
+        # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
+        # by less than a millimetre, which the contact heuristic does not notice.
+        contacts = self.drop_contacts(state, t, contacts)
+        self.add_contacts(state, t, tau_ext, contacts)
         state.q_prev, state.t_prev = q, t
         state.steps += 1
 
@@ -166,27 +163,26 @@ class InHandFilter:
         if state.contacts and state.q_prev is not None:
             # Finger motion over the step, at the previous joint angles.
             self.model.set_configuration(state.q_prev, state.X_PO)
-            contacts = self.kinematics(state)
-            J = np.vstack([c.J_PCf for c in contacts])
-            v_dt, w_dt = gm.object_twist(state.p_PO, np.array([c.p_PCf for c in contacts]), J,
-                                         q - state.q_prev)
+            positions, J = self.model.finger_points(
+                [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
+            v_dt, w_dt = gm.object_twist(state.p_PO, positions, J, q - state.q_prev)
             state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
         state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
 
-    def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray) -> None:
+    def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
             return
-        contacts = self.kinematics(state)
         forces = np.array([c.force for c in state.contacts])
-        nu_q, H_q = gm.joint_position_innovation_at_measurement(
-            state.R_PO, state.p_PO, contacts)
-        h_tau, H_tau = gm.torque_model(state.R_PO, contacts, forces)
+        J = np.vstack([c.J_PCf for c in contacts])
         # Only joints that move a contact carry information about the state.
-        rows = np.flatnonzero(np.any(np.vstack([c.J_PCf for c in contacts]) != 0.0, axis=0))
-        innovation = np.concatenate([nu_q[rows], (tau_ext - h_tau)[rows]])
-        H = np.vstack([H_q[rows], H_tau[rows]])
-        R = np.diag(np.concatenate([np.full(len(rows), self.r_q),
-                                    np.full(len(rows), self.r_tau)]))
+        rows = np.flatnonzero(np.any(J != 0.0, axis=0))
+        nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
+        h_tau, H_tau = gm.torque_model(state.R_PO, contacts, forces)
+        innovation = np.concatenate([nu_p, (tau_ext - h_tau)[rows]])
+        H = np.vstack([H_p, H_tau[rows]])
+        R = np.zeros((len(innovation), len(innovation)))
+        R[: len(nu_p), : len(nu_p)] = R_p
+        R[len(nu_p):, len(nu_p):] = self.r_tau * np.eye(len(rows))
         result = ekf.update(state.P, innovation, H, R, self.gate(len(innovation)))
         state.nis, state.nis_dof = result.nis, result.dof
         if not result.accepted:
@@ -194,6 +190,22 @@ class InHandFilter:
             return
         state.P = result.P
         self.apply_correction(state, result.delta, q)
+
+    def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows):
+        """Innovation, Jacobian and noise of the contact positions.
+
+        "cartesian": ν = c_f(q_meas) − c_o(y) in P with R = J Σ_q Jᵀ + σ_c² I, no J⁺: a finger
+        near a singular pose would otherwise turn a millimetre into radians.
+        "at_measurement": the same mismatch in joint space, J⁺ (c_f − c_o), R = σ_q² I.
+        """
+        if self.config.position_model == "cartesian":
+            c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
+            nu = (gm.finger_points(contacts) - c_o).ravel()
+            H = gm.object_contact_points_jacobian(state.R_PO, contacts)
+            R = self.r_q * J @ J.T + self.config.sigma_contact_position**2 * np.eye(len(nu))
+            return nu, H, R
+        nu, H = gm.joint_position_innovation_at_measurement(state.R_PO, state.p_PO, contacts)
+        return nu[rows], H[rows], self.r_q * np.eye(len(rows))
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
         state.p_PO = state.p_PO + delta[:3]
@@ -203,7 +215,10 @@ class InHandFilter:
         for i, contact in enumerate(state.contacts):
             block = delta[6 + BLOCK * i: 6 + BLOCK * (i + 1)]
             contact.force = max(contact.force + block[2], 0.0)
-            self.reanchor(state, contact, contact.p_OCo + contact.T_O @ block[:2])
+            step = contact.T_O @ block[:2]
+            # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
+            if step @ step > REANCHOR_DISTANCE**2:
+                self.reanchor(state, contact, contact.p_OCo + step)
 
     def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> None:
         """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11)."""
@@ -213,14 +228,14 @@ class InHandFilter:
             return
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
         contact.n_O = state.R_PO.T @ surface.n_P
-        contact.T_O = tangent_basis(contact.n_O)
+        contact.T_O = gm.tangent_basis(contact.n_O)
         if finger is not None:
             contact.p_LCf = finger
 
-    def drop_contacts(self, state: FilterState, t: float, q: np.ndarray) -> None:
+    def drop_contacts(self, state: FilterState, t: float, contacts) -> list:
+        """Removes contacts whose weight fell below ρ₋; returns the kinematics of the rest."""
         if not state.contacts:
-            return
-        contacts = self.kinematics(state)
+            return contacts
         keep = []
         for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
             c_o = state.R_PO @ kin.p_OCo + state.p_PO
@@ -231,23 +246,23 @@ class InHandFilter:
             else:
                 keep.append(i)
         if len(keep) == len(state.contacts):
-            return
+            return contacts
         dropped = [i for i in range(len(state.contacts)) if i not in keep]
         indices = np.concatenate([np.arange(6 + BLOCK * i, 6 + BLOCK * (i + 1)) for i in dropped])
         state.P, state.Q_c = ekf.remove(state.P, state.Q_c, indices)
         state.contacts = [state.contacts[i] for i in keep]
         state.contacts_removed += len(dropped)
+        return [contacts[i] for i in keep]
 
-    def add_contacts(self, state: FilterState, t: float, tau_ext: np.ndarray) -> None:
-        touching = {c.link for c in state.contacts}
-        candidates = [d for d in self.model.link_object_distances(self.config.detection_distance)
-                      if d.link not in touching]
+    def add_contacts(self, state: FilterState, t: float, tau_ext: np.ndarray, contacts) -> None:
+        touching = frozenset(c.link for c in state.contacts)
+        candidates = self.model.link_object_distances(self.config.detection_distance, touching)
         if not candidates:
             return
         if self.config.detection_torque == "residual" and state.contacts:
-            forces = np.array([c.force for c in state.contacts])
-            h_tau, _ = gm.torque_model(state.R_PO, self.kinematics(state), forces)
-            signal = tau_ext - h_tau
+            # ĥ_τ of eq. (12) without its Jacobian, which detection does not need.
+            signal = tau_ext - sum(kin.J_PCf.T @ (state.R_PO @ kin.n_O) * c.force
+                                   for kin, c in zip(contacts, state.contacts, strict=True))
         else:
             signal = tau_ext
         _, jacobian = self.model.finger_points([d.link for d in candidates],
@@ -261,7 +276,7 @@ class InHandFilter:
             n_O = state.R_PO.T @ candidate.n_P
             state.contacts.append(Contact(
                 link=candidate.link, p_OCo=state.R_PO.T @ (candidate.p_PCo - state.p_PO),
-                n_O=n_O, T_O=tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force))
+                n_O=n_O, T_O=gm.tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force))
             state.P, state.Q_c = ekf.augment(
                 state.P, state.Q_c,
                 np.diag([config.initial_sigma_contact_position**2] * 2

@@ -134,28 +134,32 @@ class EstimatorModel:
         tau = self._plant.CalcGravityGeneralizedForces(self._plant_context)
         return tau[self._v_indices]
 
-    def link_object_distances(self, max_distance: float) -> list[LinkObjectDistance]:
-        """Per hand link, its closest approach to the object if within ``max_distance``."""
+    def link_object_distances(self, max_distance: float, skip=frozenset()
+                              ) -> list[LinkObjectDistance]:
+        """Per hand link not in ``skip``, its closest approach to the object within
+        ``max_distance`` (m)."""
         query = self._query_port.Eval(self._scene_graph_context)
-        best: dict[int, LinkObjectDistance] = {}
+        best = {}  # link -> (distance, pair, object geometry is A)
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
-            if pair.id_A in self._object_geometries:
+            object_is_A = pair.id_A in self._object_geometries
+            link = self._geometry_link.get(pair.id_B if object_is_A else pair.id_A)
+            if link is None or link in skip or (link in best and best[link][0] <= pair.distance):
+                continue
+            best[link] = (pair.distance, pair, object_is_A)
+        results = []
+        for link in sorted(best):
+            distance, pair, object_is_A = best[link]
+            if object_is_A:
                 object_id, link_id = pair.id_A, pair.id_B
                 p_GCo, p_GCf, n_W = pair.p_ACa, pair.p_BCb, -pair.nhat_BA_W
-            elif pair.id_B in self._object_geometries:
+            else:
                 object_id, link_id = pair.id_B, pair.id_A
                 p_GCo, p_GCf, n_W = pair.p_BCb, pair.p_ACa, pair.nhat_BA_W
-            else:
-                continue
-            link = self._geometry_link.get(link_id)
-            if link is None or (link in best and best[link].distance <= pair.distance):
-                continue
-            X_WGf = query.GetPoseInWorld(link_id)
-            best[link] = LinkObjectDistance(
-                link=link, distance=pair.distance, p_PCf=X_WGf @ p_GCf,
+            results.append(LinkObjectDistance(
+                link=link, distance=distance, p_PCf=query.GetPoseInWorld(link_id) @ p_GCf,
                 p_LCf=self._X_BG[link_id] @ p_GCf,
-                p_PCo=query.GetPoseInWorld(object_id) @ p_GCo, n_P=np.asarray(n_W))
-        return [best[link] for link in sorted(best)]
+                p_PCo=query.GetPoseInWorld(object_id) @ p_GCo, n_P=np.asarray(n_W)))
+        return results
 
     def nearest_surface_points(self, p_PQ: np.ndarray, link: int, threshold: float = 0.05):
         """The object's surface point nearest to Q, and the point of ``link`` nearest to Q.
