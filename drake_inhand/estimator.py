@@ -78,10 +78,11 @@ class InHandPoseEstimator(LeafSystem):
     """
 
     def __init__(self, model: EstimatorModel, config: EstimatorConfig, *, X_PO_init,
-                 P_pose_init: np.ndarray, sigma_q: float, sigma_tau: float, torque_kind: str):
+                 P_pose_init: np.ndarray, sigma_q: float, sigma_v: float, sigma_tau: float,
+                 torque_kind: str):
         super().__init__()
         m = model.num_joints
-        self._filter = InHandFilter(model, config, sigma_q, sigma_tau, torque_kind)
+        self._filter = InHandFilter(model, config, sigma_q, sigma_v, sigma_tau, torque_kind)
         self._link_names = list(model.link_names)
         self._link_is_felt = list(model.link_is_felt)
         self._q_port = self.DeclareVectorInputPort("q", m)

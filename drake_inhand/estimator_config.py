@@ -25,6 +25,9 @@ class EstimatorConfig:
     enabled: bool = True
     # Period of the filter step (s): the paper's 50 ms, down to 1 ms.
     period: float = 0.05
+    # Lever arm (m) below which finger motion is not believed to turn the object in the
+    # motion model (6): squeezing a pinch is not a rotation about the pinch line.
+    rotation_damping_length: float = 0.02
     # Process noise densities (variance per second) of the pose: translation (m²/s) ...
     q_translation: float = 2.5e-5
     # ... and rotation (rad²/s); they stand for rolling, slipping and contact compliance.
@@ -56,10 +59,17 @@ class EstimatorConfig:
     # "at_measurement" (the paper's eq. 8 linearised at the measured joints: J⁺ of the same
     # mismatch, in joint space).
     position_model: str = "cartesian"
-    # Contact position model error (m): penetration, compliance, finger-point approximation.
+    # Contact position model error (m) at a fingertip sphere: penetration, compliance.
     sigma_contact_position: float = 0.001
+    # ... and at a flat link face, along the normal and in the tangent plane (m).
+    sigma_flat_contact_normal: float = 0.003
+    sigma_flat_contact_tangential: float = 0.01
     # NIS gate probability of the χ² test; 0 turns the gate off.
     gate_probability: float = 0.9999
+    # After this many gated steps in a row the measurement is taken with an inflated R.
+    max_consecutive_rejections: int = 3
+    # A finger point this far (m) from its anchor along the surface has slipped: re-anchor.
+    slip_distance: float = 0.002
     torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
 
     def validate(self, where: str) -> None:
@@ -69,7 +79,9 @@ class EstimatorConfig:
 
         require(0.001 <= self.period <= 0.1, "period", f"must be 1–100 ms, got {self.period} s")
         for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
-                      "sigma_q_model", "sigma_tau_model", "sigma_contact_position", "d_floor",
+                      "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
+                      "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",
+                      "rotation_damping_length",
                       "f_min",
                       "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")
@@ -82,6 +94,9 @@ class EstimatorConfig:
         require(self.position_model in POSITION_MODELS, "position_model",
                 f"must be one of {POSITION_MODELS}, got '{self.position_model}'")
         require(0 <= self.gate_probability < 1, "gate_probability", "must be in [0, 1)")
+        require(self.max_consecutive_rejections >= 1, "max_consecutive_rejections",
+                "must be at least 1")
+        require(self.slip_distance > 0, "slip_distance", "must be positive")
         require(self.torque_input.kind in ("", "actuator", "external"), "torque_input.kind",
                 f"must be '', 'actuator' or 'external', got '{self.torque_input.kind}'")
         require(self.torque_input.sign in (1.0, -1.0), "torque_input.sign", "must be +1 or -1")

@@ -184,14 +184,20 @@ def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -
 # Motion model (6)
 
 
-def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.ndarray,
+                 rotation_damping_length: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Object twist that best explains the finger motion: (Gᵀ)⁺ J q̇, eq. (6), DESIGN.md 4.
 
     With sticking contacts the finger point i moves with the object,
-    ``v_PCi = v_PO + ω_P × r_i = [I₃, −[r_i]×] [v_PO; ω_P]``, ``r_i = p_PCi − p_PO``. Stacking
-    gives ``Gᵀ [v; ω] = J q̇``, solved in the least-squares sense (minimum norm where Gᵀ is
-    rank deficient: one contact, or two, which leave the rotation about their line free).
+    ``v_PCi = v_PC̄ + ω_P × (p_PCi − p_PC̄)``, about the contacts' centroid C̄ (which keeps
+    the fit well conditioned whatever the object origin). Stacking gives ``Gᵀ [v; ω] = J q̇``,
+    solved in the least-squares sense (minimum norm where Gᵀ is rank deficient: one contact,
+    or two, which leave the rotation about their line free).
+
+    ``rotation_damping_length`` ℓ (m) adds ``ℓ ω = 0`` rows: a rotation is believed only when
+    the fingers move by more than ℓ·|ω| for it. Contacts all near one line (a pinch) leave
+    the rotation about that line with a lever arm of millimetres, so squeezing and
+    compliance, which are not rigid motion, would otherwise turn into large spurious turns.
 
     Parameters
     ----------
@@ -212,12 +218,20 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
     J = np.asarray(J, dtype=float)
     if J.shape[0] != 3 * n:
         raise ValueError(f"J has {J.shape[0]} rows, expected 3·{n} for {n} contact points")
-    G_T = np.zeros((3 * n, 6))
-    for i, r in enumerate(p_PCf - np.asarray(p_PO, dtype=float)):
+    centroid = p_PCf.mean(axis=0)
+    damped = rotation_damping_length > 0.0
+    G_T = np.zeros((3 * n + (3 if damped else 0), 6))
+    for i, r in enumerate(p_PCf - centroid):
         G_T[3 * i:3 * i + 3, :3] = np.eye(3)
         G_T[3 * i:3 * i + 3, 3:] = -skew(r)
-    twist = np.linalg.lstsq(G_T, J @ np.asarray(qdot, dtype=float), rcond=None)[0]
-    return twist[:3], twist[3:]
+    finger_motion = J @ np.asarray(qdot, dtype=float)
+    if damped:
+        G_T[3 * n:, 3:] = rotation_damping_length * np.eye(3)
+        finger_motion = np.concatenate([finger_motion, np.zeros(3)])
+    twist = np.linalg.lstsq(G_T, finger_motion, rcond=None)[0]
+    v_centroid, w_P = twist[:3], twist[3:]
+    r_O = np.asarray(p_PO, dtype=float) - centroid
+    return v_centroid + np.cross(w_P, r_O), w_P
 
 
 def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.ndarray,

@@ -4,8 +4,8 @@ The maths lives in ``ekf.py`` (numpy) and ``grasp_models.py`` (the paper's model
 geometry comes from the estimator's own ``EstimatorModel``. This module glues them together
 on a plain ``FilterState``; the LeafSystem in ``estimator.py`` only unpacks its context.
 
-Prediction uses the measured joint displacement since the last step, ``J Δq``, in place of the
-paper's ``J q̇ Δt``: over a 50 ms step one velocity sample says little about the motion.
+Prediction uses the joints' displacement over the step, fusing the measured ``Δq`` with the
+trapezoid of the measured velocities (the paper's ``q̇ Δt``) by their noise.
 """
 
 from __future__ import annotations
@@ -58,9 +58,11 @@ class FilterState:
     Q_c: np.ndarray  # same shape: process noise density (per second)
     contacts: list[Contact] = dc.field(default_factory=list)
     q_prev: np.ndarray | None = None  # measured q of the last accepted step
+    v_prev: np.ndarray | None = None  # measured v of the last accepted step
     t_prev: float | None = None
     rejected_samples: int = 0
     rejected_updates: int = 0
+    consecutive_rejections: int = 0
     contacts_added: int = 0
     contacts_removed: int = 0
     steps: int = 0
@@ -90,10 +92,11 @@ class InHandFilter:
     """The estimator's step function over a FilterState (mutated in place by ``step``)."""
 
     def __init__(self, model: EstimatorModel, config: EstimatorConfig, sigma_q: float,
-                 sigma_tau: float, torque_kind: str):
+                 sigma_v: float, sigma_tau: float, torque_kind: str):
         self.model = model
         self.config = config
         self.torque_kind = config.torque_input.kind or torque_kind
+        self.sigma_q, self.sigma_v = sigma_q, sigma_v
         self.r_q = sigma_q**2 + config.sigma_q_model**2
         self.r_tau = sigma_tau**2 + config.sigma_tau_model**2
         self.thresholds = gm.ContactThresholds(
@@ -137,16 +140,18 @@ class InHandFilter:
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
         dt = 0.0 if state.t_prev is None else max(t - state.t_prev, 0.0)
-        self.predict(state, q, dt)
+        self.predict(state, q, v, dt)
         self.model.set_configuration(q, state.X_PO)
         tau_ext = self.external_torque(v, tau)
         contacts = self.kinematics(state)
+        if self.handle_slip(state, contacts):
+            contacts = self.kinematics(state)
         self.update(state, q, tau_ext, contacts)
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
         contacts = self.drop_contacts(state, t, contacts)
         self.add_contacts(state, t, tau_ext, contacts)
-        state.q_prev, state.t_prev = q, t
+        state.q_prev, state.v_prev, state.t_prev = q, v, t
         state.steps += 1
 
     def kinematics(self, state: FilterState) -> list[gm.ContactKinematics]:
@@ -159,15 +164,56 @@ class InHandFilter:
                                      p_OCo=c.p_OCo, T_O=c.T_O, n_O=c.n_O)
                 for i, c in enumerate(state.contacts)]
 
-    def predict(self, state: FilterState, q: np.ndarray, dt: float) -> None:
+    def joint_displacement(self, state: FilterState, q, v, dt: float) -> np.ndarray:
+        """The joints' motion over the step: Δq and the trapezoid of v, weighted by their noise.
+
+        Δq carries 2σ_q² of noise whatever the step, ∫v dt only (σ_v Δt)²: at 1 kHz Δq alone
+        would make the unobservable directions of the pose a random walk.
+        """
+        weight_q = 1.0 / (2.0 * self.sigma_q**2) if self.sigma_q > 0 else np.inf
+        weight_v = 1.0 / (self.sigma_v * dt) ** 2 if self.sigma_v * dt > 0 else np.inf
+        dq = q - state.q_prev
+        dq_v = 0.5 * (v + state.v_prev) * dt
+        if np.isinf(weight_q):
+            return dq
+        if np.isinf(weight_v):
+            return dq_v
+        return (weight_q * dq + weight_v * dq_v) / (weight_q + weight_v)
+
+    def predict(self, state: FilterState, q: np.ndarray, v: np.ndarray, dt: float) -> None:
         if state.contacts and state.q_prev is not None:
             # Finger motion over the step, at the previous joint angles.
             self.model.set_configuration(state.q_prev, state.X_PO)
             positions, J = self.model.finger_points(
                 [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
-            v_dt, w_dt = gm.object_twist(state.p_PO, positions, J, q - state.q_prev)
+            v_dt, w_dt = gm.object_twist(state.p_PO, positions, J,
+                                         self.joint_displacement(state, q, v, dt),
+                                         self.config.rotation_damping_length)
             state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
         state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
+
+    def handle_slip(self, state: FilterState, contacts) -> bool:
+        """Re-anchors contacts whose finger point left its anchor along the surface.
+
+        A tangential mismatch beyond ``slip_distance`` is the finger sliding (or rolling) on
+        the object, which the motion model takes as noise; left in the innovation it would
+        pull the pose, then fail the gate at every step. The anchor moves to the surface
+        point under the finger and ξ gets its initial uncertainty back.
+        """
+        slipped = False
+        for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
+            n_P = state.R_PO @ kin.n_O
+            mismatch = kin.p_PCf - (state.R_PO @ kin.p_OCo + state.p_PO)
+            tangential = mismatch - (mismatch @ n_P) * n_P
+            if tangential @ tangential <= self.config.slip_distance**2:
+                continue
+            self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO))
+            block = slice(6 + BLOCK * i, 6 + BLOCK * i + 2)
+            state.P[block, :] = 0.0
+            state.P[:, block] = 0.0
+            state.P[block, block] = self.config.initial_sigma_contact_position**2 * np.eye(2)
+            slipped = True
+        return slipped
 
     def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
@@ -183,11 +229,19 @@ class InHandFilter:
         R = np.zeros((len(innovation), len(innovation)))
         R[: len(nu_p), : len(nu_p)] = R_p
         R[len(nu_p):, len(nu_p):] = self.r_tau * np.eye(len(rows))
-        result = ekf.update(state.P, innovation, H, R, self.gate(len(innovation)))
+        gate = self.gate(len(innovation))
+        result = ekf.update(state.P, innovation, H, R, gate)
         state.nis, state.nis_dof = result.nis, result.dof
+        if not result.accepted and result.reason == "gate" and \
+                state.consecutive_rejections + 1 >= self.config.max_consecutive_rejections:
+            # The model, not one sample, disagrees: a filter that gates forever has stopped
+            # estimating. Take the measurement with R scaled until it passes the gate.
+            result = ekf.update(state.P, innovation, H, R * (result.nis / gate), None)
         if not result.accepted:
             state.rejected_updates += 1
+            state.consecutive_rejections += 1
             return
+        state.consecutive_rejections = 0
         state.P = result.P
         self.apply_correction(state, result.delta, q)
 
@@ -202,10 +256,24 @@ class InHandFilter:
             c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
             nu = (gm.finger_points(contacts) - c_o).ravel()
             H = gm.object_contact_points_jacobian(state.R_PO, contacts)
-            R = self.r_q * J @ J.T + self.config.sigma_contact_position**2 * np.eye(len(nu))
+            R = self.r_q * J @ J.T
+            for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
+                R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += self.contact_point_covariance(
+                    contact.link, state.R_PO @ kin.n_O)
             return nu, H, R
         nu, H = gm.joint_position_innovation_at_measurement(state.R_PO, state.p_PO, contacts)
         return nu[rows], H[rows], self.r_q * np.eye(len(rows))
+
+    def contact_point_covariance(self, link: int, n_P: np.ndarray) -> np.ndarray:
+        """(3, 3) model error of c_f − c_o: a fingertip sphere touches at one point; a flat
+        link face touches over an area (where along it is ill-defined) and its GJK depth is
+        that of its deepest edge."""
+        config = self.config
+        if link in self.model.link_spheres:
+            return config.sigma_contact_position**2 * np.eye(3)
+        normal = np.outer(n_P, n_P)
+        return (config.sigma_flat_contact_normal**2 * normal
+                + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
         state.p_PO = state.p_PO + delta[:3]
@@ -223,14 +291,20 @@ class InHandFilter:
     def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> None:
         """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11)."""
         p_PQ = state.R_PO @ p_OQ + state.p_PO
-        surface, finger = self.model.nearest_surface_points(p_PQ, contact.link)
+        surface, _ = self.model.nearest_surface_points(p_PQ, contact.link)
         if surface is None:
             return
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
         contact.n_O = state.R_PO.T @ surface.n_P
         contact.T_O = gm.tangent_basis(contact.n_O)
-        if finger is not None:
-            contact.p_LCf = finger
+        sphere = self.model.link_spheres.get(contact.link)
+        # Eq. (11) on a fingertip sphere: the point whose normal opposes the object's. A flat
+        # link face has no such unique point; moving it with the estimate would let object
+        # and finger point slide together, so it keeps the point found at detection.
+        if sphere is not None:
+            centre, radius = sphere
+            contact.p_LCf = gm.sphere_finger_point(
+                centre, radius, self.model.R_PL(contact.link).T @ surface.n_P)
 
     def drop_contacts(self, state: FilterState, t: float, contacts) -> list:
         """Removes contacts whose weight fell below ρ₋; returns the kinematics of the rest."""

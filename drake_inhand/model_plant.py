@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Sphere
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -88,6 +88,14 @@ class EstimatorModel:
         self._object_geometries = set(plant.GetCollisionGeometriesForBody(self._object_body))
         self._X_BG = {g: inspector.GetPoseInFrame(g)
                       for g in list(self._geometry_link) + list(self._object_geometries)}
+        # Links whose only collision shape is a sphere (fingertips): centre in L and radius.
+        self.link_spheres: dict[int, tuple[np.ndarray, float]] = {}
+        for i, body in enumerate(links):
+            geometries = plant.GetCollisionGeometriesForBody(body)
+            shape = inspector.GetShape(geometries[0]) if len(geometries) == 1 else None
+            if isinstance(shape, Sphere):
+                self.link_spheres[i] = (self._X_BG[geometries[0]].translation().copy(),
+                                        shape.radius())
         self._context = self._diagram.CreateDefaultContext()
         self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
         scene_graph_context = scene_graph.GetMyMutableContextFromRoot(self._context)
@@ -109,6 +117,11 @@ class EstimatorModel:
         """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
         self._plant.SetPositions(self._plant_context, self._hand, q)
         self._plant.SetFreeBodyPose(self._plant_context, self._object_body, X_PO)
+
+    def R_PL(self, link: int) -> np.ndarray:
+        """(3, 3) orientation of a link's body frame L in P at the current configuration."""
+        body = self._link_bodies[link]
+        return self._plant.EvalBodyPoseInWorld(self._plant_context, body).rotation().matrix()
 
     def finger_points(self, links: list[int], p_LC: np.ndarray):
         """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of link points.

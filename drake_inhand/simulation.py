@@ -139,6 +139,7 @@ def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor
     estimator = builder.AddNamedSystem("estimator", InHandPoseEstimator(
         EstimatorModel(scenario), scenario.estimator, X_PO_init=X_PO_init,
         P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
+        sigma_v=scenario.sensor.sigma_v,
         sigma_tau=scenario.sensor.sigma_tau, torque_kind=torque_kind))
     for name, port in zip(("q", "v", "tau"), sensor_outputs, strict=True):
         builder.Connect(port, estimator.GetInputPort(name))

@@ -1,0 +1,140 @@
+"""Multi-seed evaluation: each scenario over seeds, the estimator in the loop, medians.
+
+Each seed draws its own sensor noise and its own "vision" error (from the scenario's stated
+σ), so the table shows what a user should expect, not one lucky run.
+
+    python -m drake_inhand.evaluate --seeds 0-9 --json out/evaluate.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import multiprocessing
+import os
+from pathlib import Path
+
+import numpy as np
+
+from drake_inhand.scenario import load_scenario, scenario_names
+
+# The paper's results (Pfanne & Chalon, Exp. 1-3): final error in mm and degrees.
+PAPER = {
+    "power_grasp": {"no_tracking": (22.0, 7.0), "ekf": (3.0, 4.0)},
+    "fingertip_grasp": {"no_tracking": (20.0, 8.0), "ekf": (7.0, 6.0)},
+    "inhand_rotation": {"no_tracking": (None, None), "ekf": (2.0, 2.0)},
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-9' or '0,3,5' or '4' -> list of seeds."""
+    seeds = []
+    for part in text.split(","):
+        if "-" in part:
+            low, high = part.split("-")
+            seeds += list(range(int(low), int(high) + 1))
+        else:
+            seeds.append(int(part))
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"--seeds: expected non-negative seeds like 0-9 or 1,4, got '{text}'")
+    return seeds
+
+
+def run_one(job: tuple) -> dict:
+    """Simulates one (scenario, seed) with the estimator; returns its summary."""
+    from drake_inhand.logs.native import save_native_log
+    from drake_inhand.simulate import run_simulation
+
+    name, seed, period, log_dir = job
+    _, scenario = load_scenario(name)
+    scenario = copy.deepcopy(scenario)
+    scenario.vision.sample_from_seed = True
+    if period is not None:
+        scenario.estimator.period = period
+    result = run_simulation(name, scenario, seed=seed, progress=False)
+    if log_dir is not None:
+        save_native_log(Path(log_dir) / f"{name}_seed{seed}.npz", result.log)
+    return result.summary()
+
+
+def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True) -> list:
+    work = [(name, seed, period, log_dir) for name in names for seed in seeds]
+    jobs = jobs or os.cpu_count() or 1
+    if log_dir is not None:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+    # Workers are forked: each builds its own diagrams, nothing Drake is shared.
+    with multiprocessing.get_context("fork").Pool(jobs) as pool:
+        results = pool.imap(run_one, work)
+        if progress:
+            from tqdm import tqdm
+
+            results = tqdm(results, total=len(work), desc="evaluate", unit="run")
+        return list(results)
+
+
+def median_table(summaries: list) -> dict:
+    """Per scenario: medians over seeds of the final errors, EKF and no tracking."""
+    table = {}
+    for name in dict.fromkeys(s["scenario"] for s in summaries):
+        runs = [s["estimator"] for s in summaries if s["scenario"] == name]
+
+        def median(key, runs=runs):
+            return float(np.median([r[key] for r in runs]))
+
+        table[name] = {
+            "seeds": [s["seed"] for s in summaries if s["scenario"] == name],
+            "no_tracking_mm": median("no_tracking_position_error_mm"),
+            "no_tracking_deg": median("no_tracking_orientation_error_deg"),
+            "ekf_mm": median("final_position_error_mm"),
+            "ekf_deg": median("final_orientation_error_deg"),
+            "ekf_rms_mm": median("rms_position_error_mm"),
+            "contact_f1": median("contact_f1"),
+            "nees_mean": median("nees_mean"),
+            "step_time_ms_median": median("step_time_ms_median"),
+            "orientation": "tilt" if "final_tilt_error_deg" in runs[0] else "full",
+        }
+    return table
+
+
+def format_table(table: dict) -> str:
+    def pair(mm, deg):
+        return "—" if mm is None else f"{mm:.1f} mm, {deg:.1f}°"
+
+    lines = ["| scenario | no tracking | EKF | paper (no tracking → EKF) | contact F1 | NEES |",
+             "|---|---|---|---|---|---|"]
+    for name, row in table.items():
+        paper = PAPER.get(name, {"no_tracking": (None, None), "ekf": (None, None)})
+        lines.append(
+            f"| {name} | {pair(row['no_tracking_mm'], row['no_tracking_deg'])} "
+            f"| {pair(row['ekf_mm'], row['ekf_deg'])} "
+            f"| {pair(*paper['no_tracking'])} → {pair(*paper['ekf'])} "
+            f"| {row['contact_f1']:.2f} | {row['nees_mean']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluate",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="*", default=None, help="default: all")
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--period", type=float, default=None, help="estimator period (s)")
+    parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
+    parser.add_argument("--log-dir", type=Path, default=None, help="also save native logs")
+    parser.add_argument("--json", type=Path, default=None, help="write summaries and medians")
+    args = parser.parse_args(argv)
+    names = args.scenarios or scenario_names()
+    summaries = evaluate(names, parse_seeds(args.seeds), period=args.period, jobs=args.jobs,
+                         log_dir=args.log_dir)
+    table = median_table(summaries)
+    print(f"Medians over seeds {args.seeds}; orientation of symmetric objects is the tilt.")
+    print(format_table(table))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"medians": table, "runs": summaries}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
