@@ -27,7 +27,7 @@ class EstimatorConfig:
     period: float = 0.05
     # Lever arm (m) below which finger motion is not believed to turn the object in the
     # motion model (6): squeezing a pinch is not a rotation about the pinch line.
-    rotation_damping_length: float = 0.02
+    rotation_damping_length: float = 0.04
     # Process noise densities (variance per second) of the pose: translation (m²/s) ...
     q_translation: float = 2.5e-5
     # ... and rotation (rad²/s); they stand for rolling, slipping and contact compliance.
@@ -40,7 +40,7 @@ class EstimatorConfig:
     sigma_q_model: float = 0.004
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
     # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
-    sigma_tau_model: float = 0.05
+    sigma_tau_model: float = 0.5
     # Initial 1σ of a new contact's surface position (m) and normal force (N).
     initial_sigma_contact_position: float = 0.003
     initial_sigma_force: float = 2.0
@@ -69,7 +69,7 @@ class EstimatorConfig:
     # After this many gated steps in a row the measurement is taken with an inflated R.
     max_consecutive_rejections: int = 3
     # A finger point this far (m) from its anchor along the surface has slipped: re-anchor.
-    slip_distance: float = 0.002
+    slip_distance: float = 0.02
     torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
 
     def validate(self, where: str) -> None:
