@@ -66,6 +66,7 @@ class InHandPoseEstimator(LeafSystem):
         - q
         - v
         - tau
+        - sample_time (optional)
         - X_PO_init (optional)
         output_ports:
         - X_PO
@@ -88,6 +89,9 @@ class InHandPoseEstimator(LeafSystem):
         self._q_port = self.DeclareVectorInputPort("q", m)
         self._v_port = self.DeclareVectorInputPort("v", m)
         self._tau_port = self.DeclareVectorInputPort("tau", m)
+        # Optional: the time stamp of the sample on q, v, tau. Sample clocks and the filter's
+        # periodic events drift apart by round-off, so the stamp says which sample this is.
+        self._sample_time_port = self.DeclareVectorInputPort("sample_time", 1)
         self._X_PO_init_port = self.DeclareAbstractInputPort(
             "X_PO_init", AbstractValue.Make(RigidTransform()))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(
@@ -147,7 +151,9 @@ class InHandPoseEstimator(LeafSystem):
         start = time.perf_counter()
         # Drake hands the update a deep copy of the context's state: mutate it in place.
         filter_state = state.get_mutable_abstract_state(self._state_index).get_mutable_value()
-        self._filter.step(filter_state, context.get_time(), self._q_port.Eval(context),
+        t = (self._sample_time_port.Eval(context)[0] if self._sample_time_port.HasValue(context)
+             else context.get_time())
+        self._filter.step(filter_state, t, self._q_port.Eval(context),
                           self._v_port.Eval(context), self._tau_port.Eval(context))
         filter_state.step_time_s = time.perf_counter() - start
 

@@ -152,7 +152,9 @@ def _progress_bar(duration: float, name: str, enabled: bool):
 def collect_log(sim, root_context, name: str, seed: int) -> NativeLog:
     """The native log of a finished run: measurements and truth at the sensor's instants."""
     data = {key: logger.FindLog(root_context) for key, logger in sim.loggers.items()}
-    t = data["q"].sample_times()
+    # The sensor's own stamps (sample k at k/rate), not the logger's publish times, which
+    # differ from them by round-off: the estimator steps on the stamps.
+    t = data["sample_time"].data()[0]
     return NativeLog(
         t=t.copy(),
         joint_names=list(sim.joint_names),

@@ -132,7 +132,7 @@ def initial_pose_covariance(scenario: Scenario) -> np.ndarray:
 
 def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor_outputs,
                   torque_kind: str):
-    """The InHandPoseEstimator on its own model, fed by the (q, v, tau) output ports."""
+    """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports."""
     from drake_inhand.estimator import InHandPoseEstimator
     from drake_inhand.model_plant import EstimatorModel
 
@@ -141,7 +141,7 @@ def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor
         P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
         sigma_v=scenario.sensor.sigma_v,
         sigma_tau=scenario.sensor.sigma_tau, torque_kind=torque_kind))
-    for name, port in zip(("q", "v", "tau"), sensor_outputs, strict=True):
+    for name, port in zip(("q", "v", "tau", "sample_time"), sensor_outputs, strict=True):
         builder.Connect(port, estimator.GetInputPort(name))
     period = scenario.estimator.period
     loggers = {name: LogVectorOutput(estimator.GetOutputPort(name), builder, period)
@@ -229,6 +229,7 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
     loggers = {
         name: LogVectorOutput(port, builder, period)
         for name, port in [
+            ("sample_time", sensor.GetOutputPort("sample_time")),
             ("q", sensor.GetOutputPort("q")),
             ("v", sensor.GetOutputPort("v")),
             ("tau", sensor.GetOutputPort("tau")),
@@ -241,7 +242,8 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
     if with_estimator and scenario.estimator.enabled:
         estimator, estimator_loggers = add_estimator(
             builder, scenario, X_PO_init,
-            [sensor.GetOutputPort(name) for name in ("q", "v", "tau")], sensor.torque_kind)
+            [sensor.GetOutputPort(name) for name in ("q", "v", "tau", "sample_time")],
+            sensor.torque_kind)
         if estimator.link_names != [body.name() for body in links]:
             raise ScenarioError(f"{where}: the estimator's links differ from the simulator's")
     visualizer = None

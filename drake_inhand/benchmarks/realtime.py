@@ -43,7 +43,8 @@ def machine_info() -> dict:
     }
 
 
-def benchmark_scenario(name: str, repeats: int) -> dict:
+def benchmark_scenario(name: str, repeats: int, *, with_estimator: bool = True,
+                       estimator_period: float | None = None) -> dict:
     """``repeats`` full-duration runs of scenario ``name``.
 
     Returns the per-run numbers and their summary: ``wall_s`` is the median AdvanceTo wall
@@ -51,6 +52,9 @@ def benchmark_scenario(name: str, repeats: int) -> dict:
     was held at the end of every run.
     """
     _, scenario = load_scenario(name)
+    scenario.estimator.enabled = with_estimator
+    if estimator_period is not None:
+        scenario.estimator.period = estimator_period
     runs = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -66,6 +70,7 @@ def benchmark_scenario(name: str, repeats: int) -> dict:
     wall = statistics.median(run["wall_s"] for run in runs)
     return {
         "scenario": name,
+        "estimator_period_s": scenario.estimator.period if with_estimator else None,
         "sim_s": scenario.duration,
         "wall_s": wall,
         "realtime_factor": scenario.duration / wall,
@@ -103,6 +108,10 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenarios", nargs="+", choices=scenario_names(),
                         default=scenario_names(), help="scenarios to run (default: all)")
     parser.add_argument("--repeats", type=int, default=1, help="runs per scenario (default 1)")
+    parser.add_argument("--no-estimator", action="store_true",
+                        help="simulate without the estimator in the loop")
+    parser.add_argument("--estimator-period", type=float, default=None,
+                        help="estimator period (s); default: the scenario's")
     parser.add_argument("--json", type=Path, help="write the numbers to this JSON file")
     return parser
 
@@ -115,11 +124,16 @@ def main(argv: list[str] | None = None) -> int:
     machine = machine_info()
     print(f"drake {machine['drake']}, python {machine['python']}, {machine['platform']}, "
           f"{machine['cpu_count']} CPUs; {args.repeats} run(s) per scenario", flush=True)
-    results = [benchmark_scenario(name, args.repeats) for name in args.scenarios]
+    mode = ("without the estimator" if args.no_estimator else
+            f"with the estimator ({args.estimator_period or 'scenario'} s period)")
+    print(f"closed loop {mode}", flush=True)
+    results = [benchmark_scenario(name, args.repeats, with_estimator=not args.no_estimator,
+                                  estimator_period=args.estimator_period)
+               for name in args.scenarios]
     print(format_table(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        report = {"machine": machine, "repeats": args.repeats,
+        report = {"machine": machine, "repeats": args.repeats, "mode": mode,
                   "min_realtime_factor": MIN_REALTIME_FACTOR, "scenarios": results}
         args.json.write_text(json.dumps(report, indent=2) + "\n")
         print(f"numbers: {args.json}")

@@ -1,0 +1,146 @@
+"""InHandPoseEstimator in the loop and on its own: accessors, bad samples, torque sign, replay."""
+
+import copy
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+
+from drake_inhand import grasp_models as gm
+from drake_inhand.estimator import InHandPoseEstimator
+from drake_inhand.inhand_filter import InHandFilter, initial_state
+from drake_inhand.model_plant import EstimatorModel
+from drake_inhand.scenario import load_scenario
+from drake_inhand.simulate import run_simulation
+from drake_inhand.simulation import initial_pose_covariance
+
+
+@pytest.fixture(scope="module")
+def power_grasp():
+    return load_scenario("power_grasp")
+
+
+@pytest.fixture(scope="module")
+def power_grasp_run(power_grasp):
+    """The demo scenario, 1.6 s: the grasp has closed and the support has let go."""
+    name, scenario = power_grasp
+    return run_simulation(name, scenario, seed=0, duration=1.6, progress=False)
+
+
+def make_estimator(scenario, period=0.05):
+    config = copy.deepcopy(scenario.estimator)
+    config.period = period
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    return InHandPoseEstimator(
+        EstimatorModel(scenario), config, X_PO_init=X_PO,
+        P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
+        sigma_v=scenario.sensor.sigma_v, sigma_tau=scenario.sensor.sigma_tau,
+        torque_kind="actuator")
+
+
+def test_accessors_follow_gaussian_state_observer(power_grasp):
+    _, scenario = power_grasp
+    estimator = make_estimator(scenario)
+    context = estimator.CreateDefaultContext()
+    X = RigidTransform(RotationMatrix.MakeZRotation(0.3), [0.01, 0.02, 0.03])
+    P = np.diag([1e-4, 2e-4, 3e-4, 1e-3, 2e-3, 3e-3])
+    estimator.SetStateEstimateAndCovariance(context, X, P)
+    assert estimator.GetStateEstimate(context).IsExactlyEqualTo(X)
+    np.testing.assert_array_equal(estimator.GetStateCovariance(context), P)
+    port = estimator.get_estimated_pose_output_port()
+    assert port.get_name() == "X_PO"
+    assert port.Eval(context).IsExactlyEqualTo(X)
+    np.testing.assert_array_equal(
+        estimator.GetOutputPort("pose_covariance").Eval(context).reshape(6, 6), P)
+
+
+def test_a_nan_sample_is_rejected_counted_and_the_estimate_kept(power_grasp, power_grasp_run):
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    estimator = make_estimator(scenario)
+    context = estimator.CreateDefaultContext()
+    k = 1500
+    q = log.q[k].copy()
+    q[3] = np.nan
+    estimator.GetInputPort("q").FixValue(context, q)
+    estimator.GetInputPort("v").FixValue(context, log.v[k])
+    estimator.GetInputPort("tau").FixValue(context, log.tau[k])
+    before = estimator.GetStateEstimate(context)
+    simulator = Simulator(estimator, context)
+    simulator.AdvanceTo(0.21)  # five periodic steps (0 … 0.2 s), all with the NaN sample
+    diagnostics = estimator.GetOutputPort("diagnostics").Eval(context)
+    assert diagnostics.rejected_samples == 5
+    assert diagnostics.steps == 0
+    assert estimator.GetStateEstimate(context).IsExactlyEqualTo(before)
+    assert np.all(np.isfinite(estimator.GetStateCovariance(context)))
+
+
+def test_a_sample_of_the_wrong_size_is_rejected(power_grasp, power_grasp_run):
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          scenario.estimator)
+    filter_.step(state, 0.0, log.q[0][:15], log.v[0], log.tau[0])
+    filter_.step(state, 0.0, log.q[0], log.v[0], np.full(16, np.inf))
+    assert state.rejected_samples == 2 and state.steps == 0
+    filter_.step(state, 0.0, log.q[0], log.v[0], log.tau[0])
+    assert state.rejected_samples == 2 and state.steps == 1
+
+
+def test_pushing_fingers_give_positive_normal_forces(power_grasp, power_grasp_run):
+    """The torque sign end to end: the simulated actuator torques, converted to τ_ext, put a
+    positive normal force on every finger that presses on the object."""
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    k = len(log.t) - 1
+    model.set_configuration(log.q[k], RigidTransform(log.X_PO_true[k]))
+    tau_ext = filter_.external_torque(log.v[k], log.tau[k])
+    touching = model.link_object_distances(0.0005)
+    tips = [d for d in touching if d.link in model.link_spheres]
+    assert len(tips) >= 3
+    for tip in tips:
+        _, J = model.finger_points([tip.link], tip.p_LCf[None, :])
+        force = gm.normal_force_from_torque(J, tip.n_P, tau_ext)
+        assert force > 0.3, model.link_names[tip.link]
+        # With the torque sign flipped every one of them would pull.
+        assert gm.normal_force_from_torque(J, tip.n_P, -tau_ext) < 0.0
+
+
+def test_estimates_in_the_loop_have_positive_forces_and_beat_no_tracking(power_grasp_run):
+    summary = power_grasp_run.summary()["estimator"]
+    assert summary["contacts_added"] >= 5
+    assert summary["rejected_samples"] == 0
+    assert summary["final_position_error_mm"] < 0.5 * summary["no_tracking_position_error_mm"]
+    assert summary["contact_recall"] > 0.7
+
+
+def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, power_grasp_run):
+    """The estimator never reads the simulator's truth: its step on the logged samples gives
+    the in-loop estimates again (the basis of log replay)."""
+    _, scenario = power_grasp
+    run = power_grasp_run
+    log = run.log
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, scenario.sensor.sigma_q,
+                           scenario.sensor.sigma_v, scenario.sensor.sigma_tau, log.torque_kind)
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          scenario.estimator)
+    replayed = []
+    for t in run.estimate.t:
+        k = int(np.flatnonzero(log.t == t)[0])  # the estimator stamps its steps with the log's t
+        filter_.step(state, log.t[k], log.q[k], log.v[k], log.tau[k])
+        replayed.append(state.X_PO.GetAsMatrix4())
+    np.testing.assert_allclose(np.array(replayed), run.estimate.X_PO, atol=1e-9, rtol=0)
+
+
+def test_same_seed_same_estimates(power_grasp):
+    name, scenario = power_grasp
+    first = run_simulation(name, scenario, seed=3, duration=1.0, progress=False).estimate
+    second = run_simulation(name, scenario, seed=3, duration=1.0, progress=False).estimate
+    np.testing.assert_array_equal(first.X_PO, second.X_PO)
+    np.testing.assert_array_equal(first.P_pose, second.P_pose)
