@@ -36,6 +36,9 @@ class EstimatorConfig:
     q_contact_position: float = 2.5e-5
     # Process noise density of each contact's normal force (N²/s).
     q_force: float = 25.0
+    # The model errors below are stated for steps of this length (s); at shorter periods
+    # their variances grow by model_error_period / period (they do not average out).
+    model_error_period: float = 0.05
     # Joint position model error (rad), added in quadrature to the sensor's σ_q.
     sigma_q_model: float = 0.004
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
@@ -78,6 +81,7 @@ class EstimatorConfig:
                 raise ValueError(f"{where}: field 'estimator.{field}' {expected}")
 
         require(0.001 <= self.period <= 0.1, "period", f"must be 1–100 ms, got {self.period} s")
+        require(self.model_error_period > 0, "model_error_period", "must be positive")
         for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
                       "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",

@@ -219,19 +219,18 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
     if J.shape[0] != 3 * n:
         raise ValueError(f"J has {J.shape[0]} rows, expected 3·{n} for {n} contact points")
     centroid = p_PCf.mean(axis=0)
-    damped = rotation_damping_length > 0.0
-    G_T = np.zeros((3 * n + (3 if damped else 0), 6))
-    for i, r in enumerate(p_PCf - centroid):
-        G_T[3 * i:3 * i + 3, :3] = np.eye(3)
-        G_T[3 * i:3 * i + 3, 3:] = -skew(r)
-    finger_motion = J @ np.asarray(qdot, dtype=float)
-    if damped:
-        G_T[3 * n:, 3:] = rotation_damping_length * np.eye(3)
-        finger_motion = np.concatenate([finger_motion, np.zeros(3)])
-    twist = np.linalg.lstsq(G_T, finger_motion, rcond=None)[0]
-    v_centroid, w_P = twist[:3], twist[3:]
-    r_O = np.asarray(p_PO, dtype=float) - centroid
-    return v_centroid + np.cross(w_P, r_O), w_P
+    r = p_PCf - centroid
+    u = (J @ np.asarray(qdot, dtype=float)).reshape(n, 3)
+    # About the centroid Σ r_i = 0, so GGᵀ is block diagonal: the translation is the mean
+    # finger motion and ω solves (Σ (|r|² I − r rᵀ) + ℓ² I) ω = Σ r × u.
+    inertia = np.eye(3) * (np.einsum("ij,ij->", r, r) + rotation_damping_length**2) - r.T @ r
+    moment = np.cross(r, u).sum(axis=0)
+    try:
+        w_P = np.linalg.solve(inertia, moment)
+    except np.linalg.LinAlgError:
+        w_P = np.linalg.lstsq(inertia, moment, rcond=None)[0]  # one contact: no rotation
+    v_centroid = u.mean(axis=0)
+    return v_centroid + np.cross(w_P, np.asarray(p_PO, dtype=float) - centroid), w_P
 
 
 def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.ndarray,

@@ -58,6 +58,9 @@ class FilterState:
     Q_c: np.ndarray  # same shape: process noise density (per second)
     contacts: list[Contact] = dc.field(default_factory=list)
     q_prev: np.ndarray | None = None  # measured q of the last accepted step
+    # Finger points (n, 3) and Jacobians (3n, m) of the last step's contacts at q_prev, by
+    # link: the next prediction needs exactly these.
+    kinematics_prev: tuple | None = None
     v_prev: np.ndarray | None = None  # measured v of the last accepted step
     t_prev: float | None = None
     rejected_samples: int = 0
@@ -97,8 +100,12 @@ class InHandFilter:
         self.config = config
         self.torque_kind = config.torque_input.kind or torque_kind
         self.sigma_q, self.sigma_v = sigma_q, sigma_v
-        self.r_q = sigma_q**2 + config.sigma_q_model**2
-        self.r_tau = sigma_tau**2 + config.sigma_tau_model**2
+        # Model errors persist from step to step, unlike sensor noise: stated for steps of
+        # model_error_period, they grow at shorter periods so that a faster filter does not
+        # count the same error as new information at every step.
+        self.model_error_scale = max(1.0, config.model_error_period / config.period)
+        self.r_q = sigma_q**2 + self.model_error_scale * config.sigma_q_model**2
+        self.r_tau = sigma_tau**2 + self.model_error_scale * config.sigma_tau_model**2
         self.thresholds = gm.ContactThresholds(
             rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
             f_min=config.f_min)
@@ -150,6 +157,9 @@ class InHandFilter:
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
         contacts = self.drop_contacts(state, t, contacts)
+        state.kinematics_prev = (
+            tuple(c.link for c in state.contacts), gm.finger_points(contacts),
+            gm.stacked_jacobian(contacts, self.model.num_joints))
         self.add_contacts(state, t, tau_ext, contacts)
         state.q_prev, state.v_prev, state.t_prev = q, v, t
         state.steps += 1
@@ -183,9 +193,13 @@ class InHandFilter:
     def predict(self, state: FilterState, q: np.ndarray, v: np.ndarray, dt: float) -> None:
         if state.contacts and state.q_prev is not None:
             # Finger motion over the step, at the previous joint angles.
-            self.model.set_configuration(state.q_prev, state.X_PO)
-            positions, J = self.model.finger_points(
-                [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
+            links = tuple(c.link for c in state.contacts)
+            if state.kinematics_prev is not None and state.kinematics_prev[0] == links:
+                _, positions, J = state.kinematics_prev
+            else:
+                self.model.set_configuration(state.q_prev, state.X_PO)
+                positions, J = self.model.finger_points(
+                    list(links), np.array([c.p_LCf for c in state.contacts]))
             v_dt, w_dt = gm.object_twist(state.p_PO, positions, J,
                                          self.joint_displacement(state, q, v, dt),
                                          self.config.rotation_damping_length)
@@ -270,10 +284,11 @@ class InHandFilter:
         that of its deepest edge."""
         config = self.config
         if link in self.model.link_spheres:
-            return config.sigma_contact_position**2 * np.eye(3)
+            return self.model_error_scale * config.sigma_contact_position**2 * np.eye(3)
         normal = np.outer(n_P, n_P)
-        return (config.sigma_flat_contact_normal**2 * normal
-                + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
+        return self.model_error_scale * (
+            config.sigma_flat_contact_normal**2 * normal
+            + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
         state.p_PO = state.p_PO + delta[:3]
