@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_inhand.se3 import exp_so3, orthonormalize, skew
+from drake_inhand.se3 import cross, exp_so3, renormalize, skew
 
 POSE_DIM = 6  # [δp (3), δθ (3)]
 POSITION_SLICE = slice(0, 3)  # δp in the error state
@@ -104,7 +104,8 @@ def tangent_basis(n: np.ndarray) -> np.ndarray:
 
 
 def _frozen_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
-    array = np.array(value, dtype=float, copy=True)
+    # A read-only view, not a copy: the caller's array stays writeable, ours cannot change.
+    array = np.asarray(value, dtype=float).view()
     if array.shape != shape:
         raise ValueError(f"ContactKinematics.{name} has shape {array.shape}, expected {shape}")
     array.flags.writeable = False
@@ -224,13 +225,13 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
     # About the centroid Σ r_i = 0, so GGᵀ is block diagonal: the translation is the mean
     # finger motion and ω solves (Σ (|r|² I − r rᵀ) + ℓ² I) ω = Σ r × u.
     inertia = np.eye(3) * (np.einsum("ij,ij->", r, r) + rotation_damping_length**2) - r.T @ r
-    moment = np.cross(r, u).sum(axis=0)
+    moment = cross(r, u).sum(axis=0)
     try:
         w_P = np.linalg.solve(inertia, moment)
     except np.linalg.LinAlgError:
         w_P = np.linalg.lstsq(inertia, moment, rcond=None)[0]  # one contact: no rotation
     v_centroid = u.mean(axis=0)
-    return v_centroid + np.cross(w_P, np.asarray(p_PO, dtype=float) - centroid), w_P
+    return v_centroid + cross(w_P, np.asarray(p_PO, dtype=float) - centroid), w_P
 
 
 def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.ndarray,
@@ -245,7 +246,7 @@ def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.nd
     -------
     R_PO : (3, 3), p_PO : (3,)
     """
-    R = orthonormalize(exp_so3(np.asarray(w_P, dtype=float) * dt) @ np.asarray(R_PO))
+    R = renormalize(exp_so3(np.asarray(w_P, dtype=float) * dt) @ np.asarray(R_PO))
     return R, np.asarray(p_PO, dtype=float) + np.asarray(v_P, dtype=float) * dt
 
 

@@ -19,7 +19,7 @@ from drake_inhand import ekf
 from drake_inhand import grasp_models as gm
 from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.se3 import exp_so3, orthonormalize
+from drake_inhand.se3 import exp_so3, renormalize
 
 # Components of a contact's block in the error state: ξ (2) and the normal force (1).
 FORCE_DIM = 1
@@ -74,6 +74,16 @@ class FilterState:
     # Wall time (s) of the last step: instrumentation, not part of the estimate.
     step_time_s: float = 0.0
     recent_events: list[ContactEvent] = dc.field(default_factory=list)
+
+    def __deepcopy__(self, memo) -> FilterState:
+        # Drake clones the abstract state at every update; copy.deepcopy of this tree costs
+        # ~0.35 ms. Arrays the filter replaces (never writes into) are shared; P and Q_c,
+        # which handle_slip writes into, and the mutable containers are copied.
+        clone = dc.replace(self, P=self.P.copy(), Q_c=self.Q_c.copy(),
+                           contacts=[dc.replace(c) for c in self.contacts],
+                           recent_events=list(self.recent_events))
+        memo[id(self)] = clone
+        return clone
 
     @property
     def time(self) -> float:
@@ -292,7 +302,7 @@ class InHandFilter:
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
         state.p_PO = state.p_PO + delta[:3]
-        state.R_PO = orthonormalize(exp_so3(delta[3:6]) @ state.R_PO)
+        state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.set_configuration(q, state.X_PO)
         for i, contact in enumerate(state.contacts):

@@ -67,6 +67,19 @@ def local(X: RigidTransform, Y: RigidTransform) -> np.ndarray:
     return np.concatenate([Y.translation() - X.translation(), log_so3(dR)])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for (3,) or (n, 3) arrays; np.cross costs ~15 µs a call on the estimator's path."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def renormalize(R: np.ndarray) -> np.ndarray:
+    """Removes the round-off of a product of rotations: one step of the polar iteration
+    R (3I − RᵀR) / 2, exact to second order in the drift and far cheaper than an SVD."""
+    return R @ (3.0 * np.eye(3) - R.T @ R) / 2.0
+
+
 def orthonormalize(R: np.ndarray) -> np.ndarray:
     """Nearest rotation matrix (SVD projection), against round-off drift."""
     U, _, Vt = np.linalg.svd(R)
