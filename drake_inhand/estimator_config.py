@@ -44,15 +44,20 @@ class EstimatorConfig:
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
     # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
     sigma_tau_model: float = 0.5
+    # Let the torque model (12)–(13) correct the pose through the contact normals (the
+    # paper), or only the contact forces.
+    torques_inform_pose: bool = True
     # Initial 1σ of a new contact's surface position (m) and normal force (N).
     initial_sigma_contact_position: float = 0.003
     initial_sigma_force: float = 2.0
     # Contact detection, eqs. (21)–(25): add when f > f_min and f/sqrt(max(d, d_floor)) > ρ₊,
     # remove when it drops below ρ₋ (ρ₋ < ρ₊: hysteresis).
-    rho_plus: float = 40.0
+    rho_plus: float = 100.0
     rho_minus: float = 10.0
     d_floor: float = 1e-4
-    f_min: float = 0.3
+    f_min: float = 1.0
+    # A contact the measured torques no longer support for this long (s) is dropped too.
+    release_delay: float = 0.1
     # Only links closer than this to the estimated object are candidates (m).
     detection_distance: float = 0.005
     # Torque signal for detection: "residual" (τ − ĥ_τ(y), what existing contacts leave
@@ -85,7 +90,7 @@ class EstimatorConfig:
         for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
                       "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",
-                      "rotation_damping_length",
+                      "rotation_damping_length", "release_delay",
                       "f_min",
                       "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")

@@ -40,6 +40,8 @@ class Contact:
     T_O: np.ndarray  # (3, 2) tangent basis at the anchor, in O
     p_LCf: np.ndarray  # (3,) the touching point of the link, in its body frame L
     force: float  # normal force (N), ≥ 0
+    # Since when (s) the torques have stopped supporting this contact; None while they do.
+    unsupported_since: float | None = None
 
 
 @dc.dataclass(frozen=True)
@@ -166,7 +168,7 @@ class InHandFilter:
         self.update(state, q, tau_ext, contacts)
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
-        contacts = self.drop_contacts(state, t, contacts)
+        contacts = self.drop_contacts(state, t, contacts, tau_ext)
         state.kinematics_prev = (
             tuple(c.link for c in state.contacts), gm.finger_points(contacts),
             gm.stacked_jacobian(contacts, self.model.num_joints))
@@ -248,6 +250,11 @@ class InHandFilter:
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
         nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
         h_tau, H_tau = gm.torque_model(state.R_PO, contacts, forces)
+        if not self.config.torques_inform_pose:
+            # The torques then set the forces only: friction makes the measured force lean
+            # away from the normal, which (13) would read as a turned object.
+            H_tau = H_tau.copy()
+            H_tau[:, :6] = 0.0
         innovation = np.concatenate([nu_p, (tau_ext - h_tau)[rows]])
         H = np.vstack([H_p, H_tau[rows]])
         R = np.zeros((len(innovation), len(innovation)))
@@ -331,16 +338,37 @@ class InHandFilter:
             contact.p_LCf = gm.sphere_finger_point(
                 centre, radius, self.model.R_PL(contact.link).T @ surface.n_P)
 
-    def drop_contacts(self, state: FilterState, t: float, contacts) -> list:
-        """Removes contacts whose weight fell below ρ₋; returns the kinematics of the rest."""
+    def drop_contacts(self, state: FilterState, t: float, contacts, tau_ext) -> list:
+        """Removes contacts whose weight (25) fell below ρ₋; returns the kinematics of the rest.
+
+        The force in the weight is the smaller of the estimated one and the one the measured
+        torque still supports once the other contacts' share is taken out: when the hand
+        lets go, the motion model carries the estimated object along with the fingers (the
+        gap stays shut), and only the torques say that nothing presses any more.
+        """
         if not state.contacts:
             return contacts
+        normals = [state.R_PO @ kin.n_O for kin in contacts]
+        loads = [kin.J_PCf.T @ n_P for kin, n_P in zip(contacts, normals, strict=True)]
+        explained = sum(a * c.force for a, c in zip(loads, state.contacts, strict=True))
         keep = []
         for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
             c_o = state.R_PO @ kin.p_OCo + state.p_PO
-            gap = gm.contact_gap(kin.p_PCf, c_o, state.R_PO @ kin.n_O)
+            gap = gm.contact_gap(kin.p_PCf, c_o, normals[i])
+            others = tau_ext - explained + loads[i] * contact.force
+            supported = gm.normal_force_from_torque(kin.J_PCf, normals[i], others)
             weight = gm.contact_weight(contact.force, gap, self.thresholds.d_floor)
-            if gm.should_remove(weight, self.thresholds.rho_minus):
+            unsupported = gm.should_remove(
+                gm.contact_weight(max(supported, 0.0), gap, self.thresholds.d_floor),
+                self.thresholds.rho_minus)
+            if not unsupported:
+                contact.unsupported_since = None
+            elif contact.unsupported_since is None:
+                contact.unsupported_since = t
+            # The torque's verdict must hold for a while: one noisy sample is not a release.
+            released = (contact.unsupported_since is not None
+                        and t - contact.unsupported_since >= self.config.release_delay)
+            if gm.should_remove(weight, self.thresholds.rho_minus) or released:
                 self.log_event(state, t, "removed", contact.link, weight)
             else:
                 keep.append(i)

@@ -11,7 +11,7 @@ from drake_inhand import grasp_models as gm
 from drake_inhand.estimator import InHandPoseEstimator
 from drake_inhand.inhand_filter import InHandFilter, initial_state
 from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import load_scenario
+from drake_inhand.scenario import Waypoint, load_scenario
 from drake_inhand.simulate import run_simulation
 from drake_inhand.simulation import initial_pose_covariance
 
@@ -144,3 +144,21 @@ def test_same_seed_same_estimates(power_grasp):
     second = run_simulation(name, scenario, seed=3, duration=1.0, progress=False).estimate
     np.testing.assert_array_equal(first.X_PO, second.X_PO)
     np.testing.assert_array_equal(first.P_pose, second.P_pose)
+
+
+def test_releasing_the_object_removes_every_contact_without_chatter(power_grasp):
+    name, scenario = power_grasp
+    scenario = copy.deepcopy(scenario)
+    open_hand, closed = scenario.grasp.waypoints[0].q, scenario.grasp.waypoints[-1].q
+    scenario.grasp.waypoints = scenario.grasp.waypoints[:3] + [
+        Waypoint("hold", 1.6, list(closed)), Waypoint("release", 2.0, list(open_hand))]
+    run = run_simulation(name, scenario, seed=0, duration=2.6, progress=False)
+    estimate = run.estimate
+    held = estimate.t <= 1.6
+    assert estimate.in_contact[held][-1].sum() >= 5
+    released = estimate.t >= 2.2
+    assert not estimate.in_contact[released].any()
+    assert not run.log.in_contact[-1].any()
+    # No chatter: no link is added more than twice over the whole grasp and release.
+    switches = np.diff(estimate.in_contact.astype(int), axis=0)
+    assert (switches == 1).sum(axis=0).max() <= 2
