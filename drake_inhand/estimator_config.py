@@ -43,7 +43,7 @@ class EstimatorConfig:
     sigma_q_model: float = 0.004
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
     # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
-    sigma_tau_model: float = 0.5
+    sigma_tau_model: float = 1.0
     # Let the torque model (12)–(13) correct the pose through the contact normals (the
     # paper), or only the contact forces.
     torques_inform_pose: bool = True
