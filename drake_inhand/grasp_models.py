@@ -412,34 +412,12 @@ def sphere_finger_point(p_LSc: np.ndarray, radius: float, n_L: np.ndarray) -> np
     -------
     p_LCf : (3,) finger contact point in L.
 
-    For other link shapes (boxes, meshes) the caller takes the point of the link geometry
-    nearest to the object point c_o (a signed-distance query, or ``box_finger_point``): the
-    support point of a box in −n jumps between vertices when a face touches.
+    Other link shapes (boxes, meshes) have no unique such point when a face touches (the
+    support point of a box in −n jumps between vertices); the estimator keeps the witness
+    point found at detection for them.
     """
     n_L = np.asarray(n_L, dtype=float)
     return np.asarray(p_LSc, dtype=float) - radius * n_L / np.linalg.norm(n_L)
-
-
-def box_finger_point(p_LBo: np.ndarray, R_LB: np.ndarray, half_extents: np.ndarray,
-                     p_LCo: np.ndarray) -> np.ndarray:
-    """(3,) point of a box's surface nearest to the object point Co, in L.
-
-    Parameters
-    ----------
-    p_LBo : (3,) box centre in L; R_LB : (3, 3) box orientation in L; half_extents : (3,).
-    p_LCo : (3,) object contact point c_o expressed in L.
-
-    Outside the box this is the clamped point; inside (penetration) the projection onto the
-    nearest face.
-    """
-    R_LB = np.asarray(R_LB, dtype=float)
-    half = np.asarray(half_extents, dtype=float)
-    p_B = R_LB.T @ (np.asarray(p_LCo, dtype=float) - np.asarray(p_LBo, dtype=float))
-    nearest = np.clip(p_B, -half, half)
-    if np.all(np.abs(p_B) < half):
-        axis = int(np.argmin(half - np.abs(p_B)))
-        nearest[axis] = np.copysign(half[axis], p_B[axis])
-    return np.asarray(p_LBo, dtype=float) + R_LB @ nearest
 
 
 # ---------------------------------------------------------------------------------------------

@@ -323,7 +323,7 @@ class InHandFilter:
     def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> None:
         """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11)."""
         p_PQ = state.R_PO @ p_OQ + state.p_PO
-        surface, _ = self.model.nearest_surface_points(p_PQ, contact.link)
+        surface = self.model.nearest_surface_point(p_PQ)
         if surface is None:
             return
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)

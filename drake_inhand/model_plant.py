@@ -174,25 +174,15 @@ class EstimatorModel:
                 p_PCo=query.GetPoseInWorld(object_id) @ p_GCo, n_P=np.asarray(n_W)))
         return results
 
-    def nearest_surface_points(self, p_PQ: np.ndarray, link: int, threshold: float = 0.05):
-        """The object's surface point nearest to Q, and the point of ``link`` nearest to Q.
-
-        Returns (SurfacePoint or None, p_LCf (3,) or None); None when nothing is within
-        ``threshold`` (m). Point queries use the true (non-convex) object surface.
-        """
+    def nearest_surface_point(self, p_PQ: np.ndarray, threshold: float = 0.05):
+        """The object's surface point nearest to Q (SurfacePoint), or None if none is within
+        ``threshold`` (m). Point queries use the true (non-convex) object surface."""
         query = self._query_port.Eval(self._scene_graph_context)
-        surface, finger = None, None
-        best_object, best_link = np.inf, np.inf
+        surface, best = None, np.inf
         for result in query.ComputeSignedDistanceToPoint(p_PQ, threshold):
-            geometry = result.id_G
-            if geometry in self._object_geometries:
-                if abs(result.distance) < best_object:
-                    best_object = abs(result.distance)
-                    X_WG = query.GetPoseInWorld(geometry)
-                    gradient = np.asarray(result.grad_W)
-                    surface = SurfacePoint(X_WG @ result.p_GN,
-                                           gradient / np.linalg.norm(gradient), result.distance)
-            elif self._geometry_link.get(geometry) == link and result.distance < best_link:
-                best_link = result.distance
-                finger = self._X_BG[geometry] @ result.p_GN
-        return surface, finger
+            if result.id_G in self._object_geometries and abs(result.distance) < best:
+                best = abs(result.distance)
+                gradient = np.asarray(result.grad_W)
+                surface = SurfacePoint(query.GetPoseInWorld(result.id_G) @ result.p_GN,
+                                       gradient / np.linalg.norm(gradient), result.distance)
+        return surface

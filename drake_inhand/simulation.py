@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
+from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import (
     AddModel,
@@ -35,6 +36,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from drake_inhand import models
 from drake_inhand.scenario import Scenario, ScenarioError
+from drake_inhand.se3 import retract
 from drake_inhand.sensors import JointSensorModel
 from drake_inhand.support import ObjectSupport
 from drake_inhand.truth import GroundTruthSampler
@@ -45,8 +47,6 @@ OBJECT = "object"
 
 def hand_directives(scenario: Scenario, X_WP: RigidTransform, X_WO: RigidTransform):
     """Model directives: the hand welded at ``X_WP``, the object free at ``X_WO``."""
-    from pydrake.common.schema import Transform
-
     hand, obj = scenario.hand, scenario.object
     return ModelDirectives(directives=[
         ModelDirective(add_model=AddModel(file=hand.model, name=HAND)),
@@ -93,8 +93,6 @@ def grasp_trajectory(scenario: Scenario, joint_names: list[str], where: str):
 
 def vision_initial_estimate(scenario: Scenario, X_PO: RigidTransform, seed: int):
     """The "vision" estimate: truth plus the stated (or seeded) error. Returns X_PO_init."""
-    from drake_inhand.se3 import retract
-
     vision = scenario.vision
     if vision.sample_from_seed:
         rng = np.random.default_rng([seed, 1])
@@ -133,6 +131,7 @@ def initial_pose_covariance(scenario: Scenario) -> np.ndarray:
 def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor_outputs,
                   torque_kind: str):
     """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports."""
+    # Imported here: model_plant builds on this module's model helpers.
     from drake_inhand.estimator import InHandPoseEstimator
     from drake_inhand.model_plant import EstimatorModel
 
@@ -161,12 +160,11 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
     X_WP = scenario.hand.X_WP.GetDeterministicValue()
     X_PO = scenario.object.X_PO.GetDeterministicValue()
     try:
-        instances = ProcessModelDirectives(hand_directives(scenario, X_WP, X_WP @ X_PO), parser)
+        ProcessModelDirectives(hand_directives(scenario, X_WP, X_WP @ X_PO), parser)
     except RuntimeError as error:
         raise ScenarioError(f"{where}: cannot load the models: {error}") from error
     hand_instance = plant.GetModelInstanceByName(HAND)
     object_instance = plant.GetModelInstanceByName(OBJECT)
-    del instances
     gains = PdControllerGains(p=scenario.hand.kp, d=scenario.hand.kd)
     for index in plant.GetJointActuatorIndices(hand_instance):
         plant.get_joint_actuator(index).set_controller_gains(gains)

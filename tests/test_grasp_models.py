@@ -434,17 +434,6 @@ def test_sphere_finger_point_is_the_support_point_against_the_normal():
     assert n @ p <= (samples @ n).min()  # deepest point of the sphere along −n
 
 
-def test_box_finger_point_is_the_nearest_surface_point():
-    R_LB = random_rotation(np.random.default_rng(9))
-    centre, half = np.array([0.01, 0.0, 0.02]), np.array([0.01, 0.008, 0.02])
-    outside_B = np.array([0.015, 0.002, -0.03])  # beyond the x and z faces
-    p = gm.box_finger_point(centre, R_LB, half, centre + R_LB @ outside_B)
-    np.testing.assert_allclose(R_LB.T @ (p - centre), [0.01, 0.002, -0.02], atol=1e-15)
-    inside_B = np.array([0.002, 0.007, 0.0])  # 1 mm below the +y face
-    p = gm.box_finger_point(centre, R_LB, half, centre + R_LB @ inside_B)
-    np.testing.assert_allclose(R_LB.T @ (p - centre), [0.002, 0.008, 0.0], atol=1e-15)
-
-
 # ---------------------------------------------------------------------------------------------
 # Contact detection (21)-(23) and loss (25)
 
