@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_inhand.se3 import cross, exp_so3, renormalize, skew
+from drake_inhand.se3 import cross, exp_so3, renormalize
 
 POSE_DIM = 6  # [δp (3), δθ (3)]
 POSITION_SLICE = slice(0, 3)  # δp in the error state
@@ -273,11 +273,15 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     R_PO = np.asarray(R_PO)
     n = len(contacts)
     H = np.zeros((3 * n, state_dim(n, force_dim)))
+    block = contact_block_dim(force_dim)
     for i, contact in enumerate(contacts):
         rows = slice(3 * i, 3 * i + 3)
-        H[rows, POSITION_SLICE] = np.eye(3)
-        H[rows, ROTATION_SLICE] = -skew(R_PO @ contact.p_OCo)
-        H[rows, contact_position_slice(i, force_dim)] = R_PO @ contact.T_O
+        x, y, z = R_PO @ contact.p_OCo
+        H[rows, 0:6] = ((1.0, 0.0, 0.0, 0.0, z, -y),  # [I, −[R s]×]
+                        (0.0, 1.0, 0.0, -z, 0.0, x),
+                        (0.0, 0.0, 1.0, y, -x, 0.0))
+        start = POSE_DIM + block * i
+        H[rows, start:start + SURFACE_DIM] = R_PO @ contact.T_O
     return H
 
 
@@ -384,15 +388,18 @@ def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces
     if forces.shape[0] != n:
         raise ValueError(f"forces has {forces.shape[0]} entries, expected one per contact ({n})")
     m = _num_joints(contacts, num_joints)
-    h = np.zeros(m)
     H = np.zeros((m, state_dim(n, NORMAL_FORCE_DIM)))
-    for i, (contact, f) in enumerate(zip(contacts, forces, strict=True)):
-        n_P = R_PO @ contact.n_O
-        a = contact.J_PCf.T @ n_P
-        h += a * f
-        H[:, ROTATION_SLICE] -= f * (contact.J_PCf.T @ skew(n_P))
-        H[:, contact_force_slice(i, NORMAL_FORCE_DIM)] = a[:, None]
-    return h, H
+    if n == 0:
+        return np.zeros(m), H
+    # All contacts at once (this runs at every step): J (n, 3, m), normals n_P (n, 3).
+    J = np.stack([c.J_PCf for c in contacts])
+    normals = np.stack([c.n_O for c in contacts]) @ R_PO.T
+    loads = np.einsum("kim,ki->mk", J, normals)  # a_i = J_iᵀ n_i, one column per contact
+    # Σ_i J_iᵀ (−[n_i]×) f_i, using Jᵀ [n]× = (−[n]× J)ᵀ = ((J columns) × n)ᵀ.
+    H[:, ROTATION_SLICE] = -np.einsum("k,kmj->mj", forces,
+                                      cross(normals[:, None, :], -np.swapaxes(J, 1, 2)))
+    H[:, POSE_DIM + SURFACE_DIM::contact_block_dim(NORMAL_FORCE_DIM)] = loads
+    return loads @ forces, H
 
 
 # ---------------------------------------------------------------------------------------------

@@ -130,6 +130,9 @@ class InHandFilter:
         for name, value in (("q", q), ("v", v), ("tau", tau)):
             if value is None or np.shape(value) != (m,):
                 return f"{name} has shape {np.shape(value)}, expected ({m},)"
+        if np.isfinite(np.sum(q) + np.sum(v) + np.sum(tau)):  # one test for the usual case
+            return ""
+        for name, value in (("q", q), ("v", v), ("tau", tau)):
             if not np.all(np.isfinite(value)):
                 return f"{name} is not finite"
         return ""
@@ -227,12 +230,15 @@ class InHandFilter:
         point under the finger and ξ gets its initial uncertainty back.
         """
         slipped = False
-        for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
-            n_P = state.R_PO @ kin.n_O
-            mismatch = kin.p_PCf - (state.R_PO @ kin.p_OCo + state.p_PO)
-            tangential = mismatch - (mismatch @ n_P) * n_P
-            if tangential @ tangential <= self.config.slip_distance**2:
-                continue
+        if not contacts:
+            return False
+        normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
+        mismatch = gm.finger_points(contacts) - gm.object_contact_points(
+            state.R_PO, state.p_PO, contacts)
+        tangential = mismatch - np.einsum("ki,ki->k", mismatch, normals)[:, None] * normals
+        far = np.einsum("ki,ki->k", tangential, tangential) > self.config.slip_distance**2
+        for i in np.flatnonzero(far):
+            contact, kin = state.contacts[i], contacts[i]
             self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO))
             block = slice(6 + BLOCK * i, 6 + BLOCK * i + 2)
             state.P[block, :] = 0.0
@@ -348,28 +354,31 @@ class InHandFilter:
         """
         if not state.contacts:
             return contacts
-        normals = [state.R_PO @ kin.n_O for kin in contacts]
-        loads = [kin.J_PCf.T @ n_P for kin, n_P in zip(contacts, normals, strict=True)]
-        explained = sum(a * c.force for a, c in zip(loads, state.contacts, strict=True))
+        forces = np.array([c.force for c in state.contacts])
+        normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
+        J = np.stack([kin.J_PCf for kin in contacts])
+        loads = np.einsum("kim,ki->km", J, normals)  # a_i = J_iᵀ n_i, one row per contact
+        # The force each contact must carry for τ, the others' share taken out (eq. 23).
+        others = tau_ext - forces @ loads + loads * forces[:, None]
+        squared = np.einsum("km,km->k", loads, loads)
+        supported = np.where(squared > 0.0, np.einsum("km,km->k", loads, others)
+                             / np.maximum(squared, 1e-300), 0.0)
+        c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
+        gaps = gm.contact_gap(gm.finger_points(contacts), c_o, normals)
+        d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
+        weights = gm.contact_weight(forces, gaps, d_floor)
+        unsupported = gm.contact_weight(np.maximum(supported, 0.0), gaps, d_floor) < rho_minus
         keep = []
-        for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
-            c_o = state.R_PO @ kin.p_OCo + state.p_PO
-            gap = gm.contact_gap(kin.p_PCf, c_o, normals[i])
-            others = tau_ext - explained + loads[i] * contact.force
-            supported = gm.normal_force_from_torque(kin.J_PCf, normals[i], others)
-            weight = gm.contact_weight(contact.force, gap, self.thresholds.d_floor)
-            unsupported = gm.should_remove(
-                gm.contact_weight(max(supported, 0.0), gap, self.thresholds.d_floor),
-                self.thresholds.rho_minus)
-            if not unsupported:
+        for i, contact in enumerate(state.contacts):
+            if not unsupported[i]:
                 contact.unsupported_since = None
             elif contact.unsupported_since is None:
                 contact.unsupported_since = t
             # The torque's verdict must hold for a while: one noisy sample is not a release.
             released = (contact.unsupported_since is not None
                         and t - contact.unsupported_since >= self.config.release_delay)
-            if gm.should_remove(weight, self.thresholds.rho_minus) or released:
-                self.log_event(state, t, "removed", contact.link, weight)
+            if gm.should_remove(weights[i], rho_minus) or released:
+                self.log_event(state, t, "removed", contact.link, weights[i])
             else:
                 keep.append(i)
         if len(keep) == len(state.contacts):
