@@ -8,7 +8,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, SpatialInertia
 
 from drake_inhand import grasp_models as gm
-from drake_inhand.se3 import exp_so3, retract
+from drake_inhand.se3 import exp_so3, retract, skew
 
 NUM_FINGERS = 4
 JOINTS_PER_FINGER = 4
@@ -200,7 +200,7 @@ def test_twist_is_least_squares_for_non_rigid_finger_motion():
     J = rng.normal(scale=0.05, size=(9, NUM_JOINTS))
     qdot = rng.normal(size=NUM_JOINTS)
     v_P, w_P = gm.object_twist(p_PO, p_PCf, J, qdot)
-    G_T = np.vstack([np.hstack([np.eye(3), -gm.skew(r)]) for r in p_PCf - p_PO])
+    G_T = np.vstack([np.hstack([np.eye(3), -skew(r)]) for r in p_PCf - p_PO])
     residual = J @ qdot - G_T @ np.concatenate([v_P, w_P])
     assert np.linalg.norm(residual) > 1e-3  # the motion really is not rigid
     np.testing.assert_allclose(G_T.T @ residual, 0.0, atol=1e-12)  # normal equations
