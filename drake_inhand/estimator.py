@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from drake_inhand.estimator_config import EstimatorConfig
-from drake_inhand.inhand_filter import BLOCK, FilterState, InHandFilter, initial_state
+from drake_inhand.inhand_filter import FilterState, InHandFilter, initial_state
 from drake_inhand.model_plant import EstimatorModel
 
 # Layout of the ``diagnostics_vector`` output port.
@@ -171,7 +171,7 @@ class InHandPoseEstimator(LeafSystem):
         state = self._filter_state(context)
         estimates = []
         for i, contact in enumerate(state.contacts):
-            force_index = 6 + BLOCK * i + 2
+            force_index = 6 + self._filter.block * i + 2
             estimates.append(ContactEstimate(
                 link=self._link_names[contact.link],
                 p_PC=state.R_PO @ contact.p_OCo + state.p_PO, n_P=state.R_PO @ contact.n_O,

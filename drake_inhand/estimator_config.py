@@ -3,6 +3,7 @@
 import dataclasses as dc
 
 DETECTION_TORQUES = ("residual", "raw")
+CONTACT_FORCE_MODELS = ("normal", "hard_finger")
 POSITION_MODELS = ("cartesian", "at_measurement")
 
 
@@ -44,6 +45,11 @@ class EstimatorConfig:
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
     # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
     sigma_tau_model: float = 1.0
+    # Contact force model: "normal" (the paper's frictionless point contact, eq. 13) or
+    # "hard_finger" (a 3-D force per contact, kept inside the friction cone).
+    contact_force_model: str = "hard_finger"
+    # Friction coefficient of the cone of the hard-finger model.
+    friction_coefficient: float = 1.0
     # Let the torque model (12)–(13) correct the pose through the contact normals (the
     # paper), or only the contact forces.
     torques_inform_pose: bool = True
@@ -56,7 +62,9 @@ class EstimatorConfig:
     rho_minus: float = 10.0
     d_floor: float = 1e-4
     f_min: float = 1.0
-    # A contact the measured torques no longer support for this long (s) is dropped too.
+    # A contact whose finger's joints carry less than release_torque (N·m, norm of τ_ext
+    # over them) for release_delay (s) is dropped too: the finger has let go.
+    release_torque: float = 0.08
     release_delay: float = 0.1
     # Only links closer than this to the estimated object are candidates (m).
     detection_distance: float = 0.005
@@ -90,7 +98,7 @@ class EstimatorConfig:
         for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
                       "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",
-                      "rotation_damping_length", "release_delay",
+                      "rotation_damping_length", "release_delay", "release_torque",
                       "f_min",
                       "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")
@@ -100,6 +108,9 @@ class EstimatorConfig:
                 f"must be positive and below rho_plus ({self.rho_plus}), got {self.rho_minus}")
         require(self.detection_torque in DETECTION_TORQUES, "detection_torque",
                 f"must be one of {DETECTION_TORQUES}, got '{self.detection_torque}'")
+        require(self.contact_force_model in CONTACT_FORCE_MODELS, "contact_force_model",
+                f"must be one of {CONTACT_FORCE_MODELS}, got '{self.contact_force_model}'")
+        require(self.friction_coefficient >= 0, "friction_coefficient", "must be non-negative")
         require(self.position_model in POSITION_MODELS, "position_model",
                 f"must be one of {POSITION_MODELS}, got '{self.position_model}'")
         require(0 <= self.gate_probability < 1, "gate_probability", "must be in [0, 1)")

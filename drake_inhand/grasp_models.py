@@ -402,6 +402,61 @@ def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces
     return loads @ forces, H
 
 
+def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics],
+                            forces: np.ndarray, *, num_joints: int | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Hard-finger contacts with friction (DESIGN.md 5): ``ĥ_τ = Σ_i J_iᵀ λ_i``.
+
+    ``λ_i = R_PO (n_O,i f_n,i + T_O,i f_t,i)``: a 3-D force in the contact frame, which is
+    attached to the object's anchor and so turns with it. Its normal part is the paper's
+    f_i; the tangential part is friction, which the frictionless model (13) would read as a
+    turned normal. The caller keeps λ inside the friction cone (``project_to_cone``).
+
+    Jacobian: ``∂/∂[f_n, f_t] = J_iᵀ R [n_O, T_O]``, ``∂/∂δθ = Σ_i J_iᵀ (−[λ_i]×)``,
+    ``∂/∂δp = 0``; the frame's change with ξ is neglected as in ``torque_model``.
+
+    Parameters
+    ----------
+    forces : (n, 3) per contact [f_n, f_t1, f_t2] (N), tangential along T_O's columns.
+
+    Returns
+    -------
+    h_tau : (m,), H_tau : (m, state_dim(n, 3))
+    """
+    R_PO = np.asarray(R_PO)
+    forces = np.asarray(forces, dtype=float).reshape(-1, 3)
+    n = len(contacts)
+    if forces.shape[0] != n:
+        raise ValueError(f"forces has {forces.shape[0]} rows, expected one per contact ({n})")
+    m = _num_joints(contacts, num_joints)
+    H = np.zeros((m, state_dim(n, 3)))
+    if n == 0:
+        return np.zeros(m), H
+    J = np.stack([c.J_PCf for c in contacts])  # (n, 3, m)
+    frames = np.stack([np.column_stack([c.n_O, c.T_O]) for c in contacts])  # (n, 3, 3) in O
+    frames_P = np.einsum("ij,kjl->kil", R_PO, frames)
+    lambdas = np.einsum("kil,kl->ki", frames_P, forces)  # (n, 3) in P
+    h = np.einsum("kim,ki->m", J, lambdas)
+    # Rows r of J_iᵀ (−[λ]×) are −(j_r × λ)… written as in torque_model: −(j_r × λ) = λ × j_r.
+    H[:, ROTATION_SLICE] = np.einsum("kmj->mj", cross(lambdas[:, None, :], np.swapaxes(J, 1, 2)))
+    block = contact_block_dim(3)
+    for i in range(n):
+        start = POSE_DIM + block * i + SURFACE_DIM
+        H[:, start:start + 3] = J[i].T @ frames_P[i]
+    return h, H
+
+
+def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:
+    """(n, 3) [f_n, f_t] clamped to the friction cone: f_n ≥ 0, |f_t| ≤ μ f_n."""
+    forces = np.array(forces, dtype=float).reshape(-1, 3)
+    forces[:, 0] = np.maximum(forces[:, 0], 0.0)
+    tangential = np.linalg.norm(forces[:, 1:], axis=1)
+    limit = mu * forces[:, 0]
+    scale = np.where(tangential > limit, limit / np.maximum(tangential, 1e-300), 1.0)
+    forces[:, 1:] *= scale[:, None]
+    return forces
+
+
 # ---------------------------------------------------------------------------------------------
 # Finger contact point (11)
 

@@ -21,9 +21,6 @@ from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.model_plant import EstimatorModel
 from drake_inhand.se3 import exp_so3, renormalize
 
-# Components of a contact's block in the error state: ξ (2) and the normal force (1).
-FORCE_DIM = 1
-BLOCK = 2 + FORCE_DIM
 # Contacts whose surface position moved less than this (m) keep their anchor.
 REANCHOR_DISTANCE = 1e-4
 # Events kept in the state; older ones are only counted (the state must not grow).
@@ -40,6 +37,8 @@ class Contact:
     T_O: np.ndarray  # (3, 2) tangent basis at the anchor, in O
     p_LCf: np.ndarray  # (3,) the touching point of the link, in its body frame L
     force: float  # normal force (N), ≥ 0
+    # Friction force (N) along T_O's columns (hard-finger model; zero in the paper's).
+    friction: np.ndarray = dc.field(default_factory=lambda: np.zeros(2))
     # Since when (s) the torques have stopped supporting this contact; None while they do.
     unsupported_since: float | None = None
 
@@ -111,6 +110,9 @@ class InHandFilter:
         self.model = model
         self.config = config
         self.torque_kind = config.torque_input.kind or torque_kind
+        # Error-state block of a contact: ξ (2) and its force (1 normal, or 3 with friction).
+        self.force_dim = 3 if config.contact_force_model == "hard_finger" else 1
+        self.block = gm.SURFACE_DIM + self.force_dim
         self.sigma_q, self.sigma_v = sigma_q, sigma_v
         # Model errors persist from step to step, unlike sensor noise: stated for steps of
         # model_error_period, they grow at shorter periods so that a faster filter does not
@@ -240,7 +242,7 @@ class InHandFilter:
         for i in np.flatnonzero(far):
             contact, kin = state.contacts[i], contacts[i]
             self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO))
-            block = slice(6 + BLOCK * i, 6 + BLOCK * i + 2)
+            block = slice(6 + self.block * i, 6 + self.block * i + 2)
             state.P[block, :] = 0.0
             state.P[:, block] = 0.0
             state.P[block, block] = self.config.initial_sigma_contact_position**2 * np.eye(2)
@@ -250,12 +252,11 @@ class InHandFilter:
     def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
             return
-        forces = np.array([c.force for c in state.contacts])
         J = np.vstack([c.J_PCf for c in contacts])
         # Only joints that move a contact carry information about the state.
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
         nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
-        h_tau, H_tau = gm.torque_model(state.R_PO, contacts, forces)
+        h_tau, H_tau = self.torque_model(state, contacts)
         if not self.config.torques_inform_pose:
             # The torques then set the forces only: friction makes the measured force lean
             # away from the normal, which (13) would read as a turned object.
@@ -282,6 +283,18 @@ class InHandFilter:
         state.P = result.P
         self.apply_correction(state, result.delta, q)
 
+    def torque_model(self, state: FilterState, contacts):
+        """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""
+        if self.force_dim == 3:
+            forces = np.array([[c.force, *c.friction] for c in state.contacts])
+            return gm.frictional_torque_model(state.R_PO, contacts, forces)
+        return gm.torque_model(state.R_PO, contacts, np.array([c.force for c in state.contacts]))
+
+    def contact_forces_P(self, state: FilterState, contacts) -> np.ndarray:
+        """(n, 3) the force λ_i each contact puts on its finger, in P."""
+        return np.array([state.R_PO @ (kin.n_O * c.force + kin.T_O @ c.friction)
+                         for c, kin in zip(state.contacts, contacts, strict=True)])
+
     def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows):
         """Innovation, Jacobian and noise of the contact positions.
 
@@ -292,13 +305,14 @@ class InHandFilter:
         if self.config.position_model == "cartesian":
             c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
             nu = (gm.finger_points(contacts) - c_o).ravel()
-            H = gm.object_contact_points_jacobian(state.R_PO, contacts)
+            H = gm.object_contact_points_jacobian(state.R_PO, contacts, self.force_dim)
             R = self.r_q * J @ J.T
             for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
                 R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += self.contact_point_covariance(
                     contact.link, state.R_PO @ kin.n_O)
             return nu, H, R
-        nu, H = gm.joint_position_innovation_at_measurement(state.R_PO, state.p_PO, contacts)
+        nu, H = gm.joint_position_innovation_at_measurement(
+            state.R_PO, state.p_PO, contacts, force_dim=self.force_dim)
         return nu[rows], H[rows], self.r_q * np.eye(len(rows))
 
     def contact_point_covariance(self, link: int, n_P: np.ndarray) -> np.ndarray:
@@ -319,8 +333,14 @@ class InHandFilter:
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.set_configuration(q, state.X_PO)
         for i, contact in enumerate(state.contacts):
-            block = delta[6 + BLOCK * i: 6 + BLOCK * (i + 1)]
-            contact.force = max(contact.force + block[2], 0.0)
+            block = delta[6 + self.block * i: 6 + self.block * (i + 1)]
+            if self.force_dim == 3:
+                force = gm.project_to_cone(
+                    [[contact.force + block[2], *(contact.friction + block[3:5])]],
+                    self.config.friction_coefficient)[0]
+                contact.force, contact.friction = float(force[0]), force[1:]
+            else:
+                contact.force = max(contact.force + block[2], 0.0)
             step = contact.T_O @ block[:2]
             # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
             if step @ step > REANCHOR_DISTANCE**2:
@@ -332,9 +352,11 @@ class InHandFilter:
         surface = self.model.nearest_surface_point(p_PQ)
         if surface is None:
             return
+        friction_O = contact.T_O @ contact.friction
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
         contact.n_O = state.R_PO.T @ surface.n_P
         contact.T_O = gm.tangent_basis(contact.n_O)
+        contact.friction = contact.T_O.T @ friction_O  # the same friction, in the new chart
         sphere = self.model.link_spheres.get(contact.link)
         # Eq. (11) on a fingertip sphere: the point whose normal opposes the object's. A flat
         # link face has no such unique point; moving it with the estimate would let object
@@ -347,27 +369,25 @@ class InHandFilter:
     def drop_contacts(self, state: FilterState, t: float, contacts, tau_ext) -> list:
         """Removes contacts whose weight (25) fell below ρ₋; returns the kinematics of the rest.
 
-        The force in the weight is the smaller of the estimated one and the one the measured
-        torque still supports once the other contacts' share is taken out: when the hand
-        lets go, the motion model carries the estimated object along with the fingers (the
-        gap stays shut), and only the torques say that nothing presses any more.
+        A contact is also dropped when its finger's joints have carried no load for
+        ``release_delay``: when the hand lets go, the motion model carries the estimated
+        object along with the fingers (the gap stays shut), and only the torques say that
+        nothing presses any more.
         """
         if not state.contacts:
             return contacts
         forces = np.array([c.force for c in state.contacts])
         normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
         J = np.stack([kin.J_PCf for kin in contacts])
-        loads = np.einsum("kim,ki->km", J, normals)  # a_i = J_iᵀ n_i, one row per contact
-        # The force each contact must carry for τ, the others' share taken out (eq. 23).
-        others = tau_ext - forces @ loads + loads * forces[:, None]
-        squared = np.einsum("km,km->k", loads, loads)
-        supported = np.where(squared > 0.0, np.einsum("km,km->k", loads, others)
-                             / np.maximum(squared, 1e-300), 0.0)
         c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
         gaps = gm.contact_gap(gm.finger_points(contacts), c_o, normals)
         d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
         weights = gm.contact_weight(forces, gaps, d_floor)
-        unsupported = gm.contact_weight(np.maximum(supported, 0.0), gaps, d_floor) < rho_minus
+        # A finger that carries no load has let go, whatever the state's forces say (a squeeze
+        # the torques cannot see, e.g. friction that cancels in Jᵀλ, would keep it alive).
+        chains = np.abs(J).sum(axis=1) > 0.0  # (n, m): the joints that move each contact
+        finger_load = np.sqrt(np.einsum("km,m->k", chains, tau_ext**2))
+        unsupported = finger_load < self.config.release_torque
         keep = []
         for i, contact in enumerate(state.contacts):
             if not unsupported[i]:
@@ -384,7 +404,8 @@ class InHandFilter:
         if len(keep) == len(state.contacts):
             return contacts
         dropped = [i for i in range(len(state.contacts)) if i not in keep]
-        indices = np.concatenate([np.arange(6 + BLOCK * i, 6 + BLOCK * (i + 1)) for i in dropped])
+        indices = np.concatenate([np.arange(6 + self.block * i, 6 + self.block * (i + 1))
+                                  for i in dropped])
         state.P, state.Q_c = ekf.remove(state.P, state.Q_c, indices)
         state.contacts = [state.contacts[i] for i in keep]
         state.contacts_removed += len(dropped)
@@ -397,8 +418,8 @@ class InHandFilter:
             return
         if self.config.detection_torque == "residual" and state.contacts:
             # ĥ_τ of eq. (12) without its Jacobian, which detection does not need.
-            signal = tau_ext - sum(kin.J_PCf.T @ (state.R_PO @ kin.n_O) * c.force
-                                   for kin, c in zip(contacts, state.contacts, strict=True))
+            signal = tau_ext - np.einsum("kim,ki->m", np.stack([k.J_PCf for k in contacts]),
+                                         self.contact_forces_P(state, contacts))
         else:
             signal = tau_ext
         _, jacobian = self.model.finger_points([d.link for d in candidates],
@@ -416,8 +437,8 @@ class InHandFilter:
             state.P, state.Q_c = ekf.augment(
                 state.P, state.Q_c,
                 np.diag([config.initial_sigma_contact_position**2] * 2
-                        + [config.initial_sigma_force**2]),
-                np.diag([config.q_contact_position] * 2 + [config.q_force]))
+                        + [config.initial_sigma_force**2] * self.force_dim),
+                np.diag([config.q_contact_position] * 2 + [config.q_force] * self.force_dim))
             state.contacts_added += 1
             self.log_event(state, t, "added", candidate.link, weight)
 

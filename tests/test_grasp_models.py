@@ -401,6 +401,38 @@ def test_torque_model_jacobian_equals_finite_differences(seed, surface):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+def test_frictional_torque_model_jacobian_equals_finite_differences(seed):
+    """Hard-finger contacts: every block against central differences on flat faces (the
+    contact frame then does not turn with ξ, so the model is exact)."""
+    rng, X_PO, contacts, _ = case(seed, "plane")
+    forces = np.column_stack([rng.uniform(0.5, 5.0, len(contacts)),
+                              rng.uniform(-1.0, 1.0, (len(contacts), 2))])
+
+    def h_tau(delta):
+        R_d, _, moved, forces_d = perturbed(X_PO, contacts, forces, "plane", delta, 3)
+        return gm.frictional_torque_model(R_d, moved, forces_d)[0]
+
+    R = X_PO.rotation().matrix()
+    h, H = gm.frictional_torque_model(R, contacts, forces)
+    numeric = numerical_jacobian(h_tau, gm.state_dim(len(contacts), 3), STEP)
+    np.testing.assert_allclose(H, numeric, atol=ATOL, rtol=0)
+    # ĥ is Σ Jᵀ λ with λ = R (n f_n + T f_t), and reduces to (13) without friction.
+    naive = sum(c.J_PCf.T @ (R @ (c.n_O * f[0] + c.T_O @ f[1:]))
+                for c, f in zip(contacts, forces, strict=True))
+    np.testing.assert_allclose(h, naive, atol=1e-12)
+    normal_only = forces * [1.0, 0.0, 0.0]
+    np.testing.assert_allclose(gm.frictional_torque_model(R, contacts, normal_only)[0],
+                               gm.torque_model(R, contacts, forces[:, 0])[0], atol=1e-12)
+
+
+def test_project_to_cone_clamps_normal_and_friction():
+    projected = gm.project_to_cone([[2.0, 3.0, 4.0], [-1.0, 0.1, 0.0], [3.0, 0.3, -0.4]], 0.5)
+    np.testing.assert_allclose(projected[0], [2.0, 0.6, 0.8])  # |f_t| 5 → μ f_n = 1
+    np.testing.assert_allclose(projected[1], [0.0, 0.0, 0.0])  # pulling: no force at all
+    np.testing.assert_allclose(projected[2], [3.0, 0.3, -0.4])  # inside the cone: kept
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_torque_model_equals_sum_of_jacobian_transpose_forces(seed):
     _, X_PO, contacts, forces = case(seed, "sphere")
     R = X_PO.rotation().matrix()
