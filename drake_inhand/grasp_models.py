@@ -439,10 +439,9 @@ def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinemati
     h = np.einsum("kim,ki->m", J, lambdas)
     # Rows r of J_iᵀ (−[λ]×) are −(j_r × λ)… written as in torque_model: −(j_r × λ) = λ × j_r.
     H[:, ROTATION_SLICE] = np.einsum("kmj->mj", cross(lambdas[:, None, :], np.swapaxes(J, 1, 2)))
-    block = contact_block_dim(3)
-    for i in range(n):
-        start = POSE_DIM + block * i + SURFACE_DIM
-        H[:, start:start + 3] = J[i].T @ frames_P[i]
+    force_columns = (POSE_DIM + contact_block_dim(3) * np.arange(n)[:, None] + SURFACE_DIM
+                     + np.arange(3)).ravel()
+    H[:, force_columns] = np.einsum("kim,kil->mkl", J, frames_P).reshape(m, 3 * n)
     return h, H
 
 

@@ -332,13 +332,15 @@ class InHandFilter:
         state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.set_configuration(q, state.X_PO)
+        blocks = delta[6:].reshape(len(state.contacts), self.block)
+        if self.force_dim == 3:
+            forces = gm.project_to_cone(
+                np.array([[c.force, *c.friction] for c in state.contacts]) + blocks[:, 2:],
+                self.config.friction_coefficient)
         for i, contact in enumerate(state.contacts):
-            block = delta[6 + self.block * i: 6 + self.block * (i + 1)]
+            block = blocks[i]
             if self.force_dim == 3:
-                force = gm.project_to_cone(
-                    [[contact.force + block[2], *(contact.friction + block[3:5])]],
-                    self.config.friction_coefficient)[0]
-                contact.force, contact.friction = float(force[0]), force[1:]
+                contact.force, contact.friction = float(forces[i, 0]), forces[i, 1:]
             else:
                 contact.force = max(contact.force + block[2], 0.0)
             step = contact.T_O @ block[:2]
