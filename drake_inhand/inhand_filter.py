@@ -15,6 +15,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
+from drake_inhand import contact_detection as cd
 from drake_inhand import ekf
 from drake_inhand import grasp_models as gm
 from drake_inhand.estimator_config import EstimatorConfig
@@ -120,7 +121,7 @@ class InHandFilter:
         self.model_error_scale = max(1.0, config.model_error_period / config.period)
         self.r_q = sigma_q**2 + self.model_error_scale * config.sigma_q_model**2
         self.r_tau = sigma_tau**2 + self.model_error_scale * config.sigma_tau_model**2
-        self.thresholds = gm.ContactThresholds(
+        self.thresholds = cd.ContactThresholds(
             rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
             f_min=config.f_min)
         self._gates: dict[int, float] = {}
@@ -382,9 +383,9 @@ class InHandFilter:
         normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
         J = np.stack([kin.J_PCf for kin in contacts])
         c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
-        gaps = gm.contact_gap(gm.finger_points(contacts), c_o, normals)
+        gaps = cd.contact_gap(gm.finger_points(contacts), c_o, normals)
         d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
-        weights = gm.contact_weight(forces, gaps, d_floor)
+        weights = cd.contact_weight(forces, gaps, d_floor)
         # A finger that carries no load has let go, whatever the state's forces say (a squeeze
         # the torques cannot see, e.g. friction that cancels in Jᵀλ, would keep it alive).
         chains = np.abs(J).sum(axis=1) > 0.0  # (n, m): the joints that move each contact
@@ -399,7 +400,7 @@ class InHandFilter:
             # The torque's verdict must hold for a while: one noisy sample is not a release.
             released = (contact.unsupported_since is not None
                         and t - contact.unsupported_since >= self.config.release_delay)
-            if gm.should_remove(weights[i], rho_minus) or released:
+            if cd.should_remove(weights[i], rho_minus) or released:
                 self.log_event(state, t, "removed", contact.link, weights[i])
             else:
                 keep.append(i)
@@ -428,9 +429,9 @@ class InHandFilter:
                                                np.array([d.p_LCf for d in candidates]))
         config = self.config
         for k, candidate in enumerate(candidates):
-            force = gm.normal_force_from_torque(jacobian[3 * k: 3 * k + 3], candidate.n_P, signal)
-            weight = gm.contact_weight(force, candidate.distance, self.thresholds.d_floor)
-            if not gm.should_add(force, weight, self.thresholds.f_min, self.thresholds.rho_plus):
+            force = cd.normal_force_from_torque(jacobian[3 * k: 3 * k + 3], candidate.n_P, signal)
+            weight = cd.contact_weight(force, candidate.distance, self.thresholds.d_floor)
+            if not cd.should_add(force, weight, self.thresholds.f_min, self.thresholds.rho_plus):
                 continue
             n_O = state.R_PO.T @ candidate.n_P
             state.contacts.append(Contact(

@@ -7,7 +7,7 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from drake_inhand import grasp_models as gm
+from drake_inhand import contact_detection as cd
 from drake_inhand.estimator import InHandPoseEstimator
 from drake_inhand.inhand_filter import InHandFilter, initial_state
 from drake_inhand.model_plant import EstimatorModel
@@ -105,10 +105,10 @@ def test_pushing_fingers_give_positive_normal_forces(power_grasp, power_grasp_ru
     assert len(tips) >= 3
     for tip in tips:
         _, J = model.finger_points([tip.link], tip.p_LCf[None, :])
-        force = gm.normal_force_from_torque(J, tip.n_P, tau_ext)
+        force = cd.normal_force_from_torque(J, tip.n_P, tau_ext)
         assert force > 0.3, model.link_names[tip.link]
         # With the torque sign flipped every one of them would pull.
-        assert gm.normal_force_from_torque(J, tip.n_P, -tau_ext) < 0.0
+        assert cd.normal_force_from_torque(J, tip.n_P, -tau_ext) < 0.0
 
 
 def test_estimates_in_the_loop_have_positive_forces_and_beat_no_tracking(power_grasp_run):

@@ -1,0 +1,91 @@
+"""Contact detection and loss, eqs. (21)–(25): the force a link would carry, the weight
+``w = f / sqrt(d)``, and the hysteresis that keeps contacts from chattering. Numpy only.
+
+Frames: P palm; monogram names (``p_PCf``: finger contact point Cf in P). All SI.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+
+# Below this ratio |Jᵀn|² / ‖J‖²_F the normal is orthogonal (to 1e-3 in |a|/‖J‖) to every
+# motion of the finger point: the torques carry no information about the contact force.
+FORCE_OBSERVABILITY_RCOND = 1e-6
+
+
+
+@dc.dataclass(frozen=True)
+class ContactThresholds:
+    """Thresholds of the contact heuristic ``w = f / sqrt(max(d, d_floor))``, eqs. (22), (25).
+
+    A contact is added when ``f > f_min`` and ``w > rho_plus``, removed when ``w < rho_minus``;
+    ``rho_minus < rho_plus`` is the hysteresis that keeps contacts from chattering.
+    """
+
+    # Weight above which a link without contact is taken to touch (N/√m).
+    rho_plus: float
+    # Weight below which an existing contact is dropped (N/√m), below rho_plus.
+    rho_minus: float
+    # Gaps (m) at or below this count as touching; keeps √d away from zero and penetration.
+    d_floor: float
+    # Smallest normal force (N) that may start a contact.
+    f_min: float
+
+    def __post_init__(self):
+        if not self.rho_minus < self.rho_plus:
+            raise ValueError(f"ContactThresholds: rho_minus ({self.rho_minus}) must be below "
+                             f"rho_plus ({self.rho_plus}) for hysteresis")
+        if not self.d_floor > 0:
+            raise ValueError(f"ContactThresholds: d_floor must be positive, got {self.d_floor}")
+
+
+def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray,
+                             rcond: float = FORCE_OBSERVABILITY_RCOND) -> float:
+    """Eq. (23): ``f = (Jᵀ n)⁺ τ = aᵀτ / aᵀa`` with ``a = Jᵀ n``.
+
+    The normal force (N) along the object's outward normal n_P that best explains the joint
+    torque τ (the external torque, or the residual τ − ĥ_τ that existing contacts leave).
+    Positive when the object pushes the finger. 0 when ``aᵀa ≤ rcond ‖J‖²_F``: the normal is
+    orthogonal to every motion of the finger point and τ says nothing about f.
+
+    Parameters
+    ----------
+    J_PCf : (3, m) translational Jacobian of the candidate finger point; n_P : (3,) unit;
+    tau : (m,) joint torques (N·m).
+    """
+    J_PCf = np.asarray(J_PCf, dtype=float)
+    a = J_PCf.T @ np.asarray(n_P, dtype=float)
+    a_squared = float(a @ a)
+    if a_squared <= rcond * float(np.sum(J_PCf * J_PCf)) or a_squared == 0.0:
+        return 0.0
+    return float(a @ np.asarray(tau, dtype=float)) / a_squared
+
+
+def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:
+    """Gap along the normal ``d = n·(c_f − c_o)`` (m), positive when the finger is outside.
+
+    Shapes (3,) or (n, 3) for all three arguments; returns a float or (n,).
+    """
+    d = np.einsum("...i,...i->...", np.asarray(n_P, dtype=float),
+                  np.asarray(p_PCf_meas, dtype=float) - np.asarray(c_o, dtype=float))
+    return float(d) if np.ndim(d) == 0 else d
+
+
+def contact_weight(f, d, d_floor: float):
+    """Eqs. (22), (25): ``w = f / sqrt(max(d, d_floor))`` (N/√m); float, or array for arrays."""
+    if not d_floor > 0:
+        raise ValueError(f"d_floor must be positive, got {d_floor}")
+    w = np.asarray(f, dtype=float) / np.sqrt(np.maximum(d, d_floor))
+    return float(w) if w.ndim == 0 else w
+
+
+def should_add(f: float, w: float, f_min: float, rho_plus: float) -> bool:
+    """Eq. (21)–(22): add a contact when ``f > f_min`` and ``w > ρ₊``."""
+    return bool(f > f_min and w > rho_plus)
+
+
+def should_remove(w: float, rho_minus: float) -> bool:
+    """Eq. (25): remove a contact when ``w < ρ₋`` (kept in between ρ₋ and ρ₊)."""
+    return bool(w < rho_minus)
