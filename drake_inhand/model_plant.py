@@ -22,6 +22,11 @@ from drake_inhand.scenario import Scenario
 from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directives, hand_joints
 
 
+def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
+    """X·p with numpy: pydrake's RigidTransform @ point costs ~10 µs through its wrapper."""
+    return X.rotation().matrix() @ p + X.translation()
+
+
 @dc.dataclass(frozen=True)
 class LinkObjectDistance:
     """Closest points between one hand link and the object (all in P unless named)."""
@@ -169,9 +174,9 @@ class EstimatorModel:
                 object_id, link_id = pair.id_B, pair.id_A
                 p_GCo, p_GCf, n_W = pair.p_BCb, pair.p_ACa, pair.nhat_BA_W
             results.append(LinkObjectDistance(
-                link=link, distance=distance, p_PCf=query.GetPoseInWorld(link_id) @ p_GCf,
-                p_LCf=self._X_BG[link_id] @ p_GCf,
-                p_PCo=query.GetPoseInWorld(object_id) @ p_GCo, n_P=np.asarray(n_W)))
+                link=link, distance=distance, p_PCf=_apply(query.GetPoseInWorld(link_id), p_GCf),
+                p_LCf=_apply(self._X_BG[link_id], p_GCf),
+                p_PCo=_apply(query.GetPoseInWorld(object_id), p_GCo), n_P=np.asarray(n_W)))
         return results
 
     def nearest_surface_point(self, p_PQ: np.ndarray, threshold: float = 0.05):
@@ -183,6 +188,6 @@ class EstimatorModel:
             if result.id_G in self._object_geometries and abs(result.distance) < best:
                 best = abs(result.distance)
                 gradient = np.asarray(result.grad_W)
-                surface = SurfacePoint(query.GetPoseInWorld(result.id_G) @ result.p_GN,
+                surface = SurfacePoint(_apply(query.GetPoseInWorld(result.id_G), result.p_GN),
                                        gradient / np.linalg.norm(gradient), result.distance)
         return surface
