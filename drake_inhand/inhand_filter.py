@@ -232,9 +232,9 @@ class InHandFilter:
         pull the pose, then fail the gate at every step. The anchor moves to the surface
         point under the finger and ξ gets its initial uncertainty back.
         """
-        slipped = False
         if not contacts:
             return False
+        slipped = False
         normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
         mismatch = gm.finger_points(contacts) - gm.object_contact_points(
             state.R_PO, state.p_PO, contacts)
