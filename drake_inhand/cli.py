@@ -84,11 +84,24 @@ def make_parser() -> argparse.ArgumentParser:
                      help="override the estimator's period (s)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
+    evaluate = commands.add_parser(
+        "evaluate", help="every scenario over seeds with the estimator; prints the median table",
+        add_help=False)
+    evaluate.set_defaults(run=_evaluate)
     return parser
 
 
+def _evaluate(args) -> int:
+    from drake_inhand.evaluate import main as evaluate_main
+
+    return evaluate_main(args.rest)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = make_parser().parse_args(argv)
+    args, rest = make_parser().parse_known_args(argv)
+    if args.command != "evaluate" and rest:
+        make_parser().error(f"unrecognized arguments: {' '.join(rest)}")
+    args.rest = rest
     from drake_inhand.scenario import ScenarioError
 
     try:

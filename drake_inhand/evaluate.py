@@ -3,7 +3,7 @@
 Each seed draws its own sensor noise and its own "vision" error (from the scenario's stated
 σ), so the table shows what a user should expect, not one lucky run.
 
-    python -m drake_inhand.evaluate --seeds 0-9 --json out/evaluate.json
+    drake-inhand evaluate --seeds 0-9 --json out/evaluate.json
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def format_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluate",
+    parser = argparse.ArgumentParser(prog="drake-inhand evaluate",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="*", default=None, help="default: all")
     parser.add_argument("--seeds", default="0-9")

@@ -1,0 +1,38 @@
+"""The multi-seed evaluation's seed parsing, medians and table."""
+
+import pytest
+
+from drake_inhand.evaluate import format_table, median_table, parse_seeds
+
+
+def test_seed_ranges_and_lists():
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("1,4,7") == [1, 4, 7]
+    assert parse_seeds("2-3,9") == [2, 3, 9]
+    with pytest.raises(ValueError, match="--seeds"):
+        parse_seeds("-1")
+
+
+def fake_run(scenario, seed, ekf_mm, tilt=False):
+    estimator = {
+        "no_tracking_position_error_mm": 10.0 + seed, "no_tracking_orientation_error_deg": 5.0,
+        "final_position_error_mm": ekf_mm, "final_orientation_error_deg": ekf_mm / 2,
+        "rms_position_error_mm": ekf_mm, "contact_f1": 0.9, "nees_mean": 6.0,
+        "step_time_ms_median": 0.5,
+    }
+    if tilt:
+        estimator["final_tilt_error_deg"] = estimator["final_orientation_error_deg"]
+    return {"scenario": scenario, "seed": seed, "estimator": estimator}
+
+
+def test_medians_are_taken_per_scenario_over_its_seeds():
+    runs = [fake_run("power_grasp", s, mm, tilt=True) for s, mm in [(0, 1.0), (1, 9.0), (2, 3.0)]]
+    runs += [fake_run("fingertip_grasp", 0, 4.0)]
+    table = median_table(runs)
+    assert table["power_grasp"]["ekf_mm"] == 3.0
+    assert table["power_grasp"]["no_tracking_mm"] == 11.0
+    assert table["power_grasp"]["seeds"] == [0, 1, 2]
+    assert table["power_grasp"]["orientation"] == "tilt"
+    assert table["fingertip_grasp"]["orientation"] == "full"
+    text = format_table(table)
+    assert "| power_grasp | 11.0 mm, 5.0° | 3.0 mm, 1.5° | 22.0 mm, 7.0° → 3.0 mm, 4.0°" in text
