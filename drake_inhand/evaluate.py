@@ -29,15 +29,19 @@ PAPER = {
 
 def parse_seeds(text: str) -> list[int]:
     """'0-9' or '0,3,5' or '4' -> list of seeds."""
+    expected = f"--seeds: expected non-negative seeds like 0-9 or 1,4, got '{text}'"
     seeds = []
-    for part in text.split(","):
-        if "-" in part:
-            low, high = part.split("-")
-            seeds += list(range(int(low), int(high) + 1))
-        else:
-            seeds.append(int(part))
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                low, high = part.split("-")
+                seeds += list(range(int(low), int(high) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError as error:
+        raise ValueError(expected) from error
     if not seeds or min(seeds) < 0:
-        raise ValueError(f"--seeds: expected non-negative seeds like 0-9 or 1,4, got '{text}'")
+        raise ValueError(expected)
     return seeds
 
 
