@@ -16,11 +16,11 @@ from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_inhand.estimator_config import EstimatorConfig
+from drake_inhand.models import ALLEGRO_URL, make_package_map
 from drake_inhand.sensors import JointSensorConfig
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
 
-ALLEGRO_URL = "package://drake_inhand_allegro/allegro_right_hand.urdf"
 
 def _default_plant_config() -> MultibodyPlantConfig:
     # SAP is the only discrete solver that honours the joints' PD controllers (DESIGN.md 9).
@@ -152,8 +152,6 @@ def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
 
 def check_model_files(scenario: Scenario, where: str) -> None:
     """Every model URL resolves to an existing file; else the error names field and URL."""
-    from drake_inhand.models import make_package_map
-
     package_map = make_package_map()
     for field, url in (("hand.model", scenario.hand.model),
                        ("object.model", scenario.object.model)):
