@@ -1,0 +1,97 @@
+"""The estimator's own model: kinematics, Jacobians, signed distance, surface queries."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_inhand.model_plant import EstimatorModel
+from drake_inhand.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def model():
+    _, scenario = load_scenario("fingertip_grasp")
+    return scenario, EstimatorModel(scenario)
+
+
+def closed_hand(scenario):
+    return np.array(scenario.grasp.waypoints[-1].q)
+
+
+def test_links_and_joints_follow_the_hand_model(model):
+    _, m = model
+    assert m.num_joints == 16
+    assert m.link_names[0] == "palm_link" and not m.link_is_felt[0]
+    assert all(m.link_is_felt[1:])
+    tips = {m.link_names[i] for i in m.link_spheres}
+    assert tips == {"link_3.0_tip", "link_7.0_tip", "link_11.0_tip", "link_15.0_tip"}
+    np.testing.assert_allclose(m.joint_damping, 0.1)
+
+
+def test_finger_point_jacobians_equal_finite_differences(model):
+    scenario, m = model
+    q = closed_hand(scenario)
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    links = [m.link_names.index(name) for name in ("link_3.0_tip", "link_9.0", "link_15.0")]
+    p_LC = np.array([[0.0, 0.0, -0.012], [0.005, 0.01, 0.02], [0.0, 0.0, 0.03]])
+    m.set_configuration(q, X_PO)
+    _, J = m.finger_points(links, p_LC)
+    numeric = np.zeros_like(J)
+    h = 1e-6
+    for k in range(16):
+        dq = np.zeros(16)
+        dq[k] = h
+        m.set_configuration(q + dq, X_PO)
+        plus, _ = m.finger_points(links, p_LC)
+        m.set_configuration(q - dq, X_PO)
+        minus, _ = m.finger_points(links, p_LC)
+        numeric[:, k] = (plus - minus).ravel() / (2 * h)
+    np.testing.assert_allclose(J, numeric, atol=1e-8)
+
+
+def test_link_distances_are_those_of_the_object_at_its_estimated_pose(model):
+    scenario, m = model
+    q = closed_hand(scenario)
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    m.set_configuration(q, X_PO)
+    near = m.link_object_distances(0.005)
+    assert near, "the closed fingertips reach the brush at its initial pose"
+    for d in near:
+        np.testing.assert_allclose(np.linalg.norm(d.n_P), 1.0, atol=1e-9)
+        # The witness points are separated by the signed distance along the normal.
+        assert d.n_P @ (d.p_PCf - d.p_PCo) == pytest.approx(d.distance, abs=1e-6)
+        surface = m.nearest_surface_point(d.p_PCo)
+        assert abs(surface.distance) < 1e-6
+    # Moving the object 5 cm away leaves nothing within 5 mm; skipped links are left out.
+    away = RigidTransform(X_PO.rotation(), X_PO.translation() + [0.05, 0.0, 0.0])
+    m.set_configuration(q, away)
+    assert m.link_object_distances(0.005) == []
+    m.set_configuration(q, X_PO)
+    skip = frozenset(d.link for d in near)
+    assert all(d.link not in skip for d in m.link_object_distances(0.005, skip))
+
+
+def test_surface_query_gives_the_outward_normal(model):
+    scenario, m = model
+    X_PO = RigidTransform(RollPitchYaw(0.3, -0.2, 0.5), [0.1, 0.02, -0.01])
+    m.set_configuration(closed_hand(scenario) * 0.0, X_PO)
+    # A point 1 cm off the handle's +z_O face (handle centre at x_O = -0.046, half-height 11 mm).
+    p_OQ = np.array([-0.05, 0.0, 0.011 + 0.01])
+    surface = m.nearest_surface_point(X_PO @ p_OQ)
+    assert surface.distance == pytest.approx(0.01, abs=1e-9)
+    np.testing.assert_allclose(X_PO.rotation().inverse() @ surface.n_P, [0.0, 0.0, 1.0],
+                               atol=1e-9)
+    np.testing.assert_allclose(X_PO.inverse() @ surface.p_PN, [-0.05, 0.0, 0.011], atol=1e-9)
+    assert m.nearest_surface_point(X_PO @ np.array([0.0, 0.0, 0.5])) is None
+
+
+def test_gravity_torques_are_expressed_in_the_palm_frame(model):
+    """The palm faces down in this scenario, so +x_P (the way the fingers flex) points down:
+    gravity flexes the fingers, and Drake's gravity torques on the proximal joints are
+    positive. Were the world's gravity used unrotated, it would act along the fingers."""
+    scenario, m = model
+    q = closed_hand(scenario)
+    m.set_configuration(q, scenario.object.X_PO.GetDeterministicValue())
+    tau_g = m.gravity_torques()
+    assert tau_g.shape == (16,)
+    assert np.all(tau_g[[1, 5, 9]] > 0.0)
