@@ -14,10 +14,6 @@ from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.inhand_filter import FilterState, InHandFilter, initial_state
 from drake_inhand.model_plant import EstimatorModel
 
-# Layout of the ``diagnostics_vector`` output port.
-DIAGNOSTICS = ("time", "step_time_s", "nis", "nis_dof", "num_contacts", "rejected_samples",
-               "rejected_updates", "contacts_added", "contacts_removed", "steps")
-
 
 @dc.dataclass(frozen=True)
 class ContactEstimate:
@@ -45,6 +41,10 @@ class EstimatorDiagnostics:
     contacts_removed: int = 0
     steps: int = 0
     recent_events: list = dc.field(default_factory=list)
+
+
+# Layout of the ``diagnostics_vector`` output port: the numeric fields above, in order.
+DIAGNOSTICS = tuple(f.name for f in dc.fields(EstimatorDiagnostics) if f.name != "recent_events")
 
 
 class InHandPoseEstimator(LeafSystem):
@@ -188,10 +188,9 @@ class InHandPoseEstimator(LeafSystem):
     def _calc_diagnostics(self, context, output):
         state = self._filter_state(context)
         output.set_value(EstimatorDiagnostics(
-            **{name: getattr(state, name) for name in DIAGNOSTICS if name != "num_contacts"},
-            num_contacts=len(state.contacts), recent_events=list(state.recent_events)))
+            **{name: getattr(state, name) for name in DIAGNOSTICS},
+            recent_events=list(state.recent_events)))
 
     def _calc_diagnostics_vector(self, context, output):
         state = self._filter_state(context)
-        output.SetFromVector([getattr(state, name) if name != "num_contacts"
-                              else len(state.contacts) for name in DIAGNOSTICS])
+        output.SetFromVector([getattr(state, name) for name in DIAGNOSTICS])

@@ -88,6 +88,10 @@ class FilterState:
         return clone
 
     @property
+    def num_contacts(self) -> int:
+        return len(self.contacts)
+
+    @property
     def time(self) -> float:
         """Time of the measurement of the last accepted step (NaN before the first)."""
         return float("nan") if self.t_prev is None else self.t_prev
