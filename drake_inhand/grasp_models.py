@@ -127,6 +127,16 @@ class ContactKinematics:
     T_O: np.ndarray
     n_O: np.ndarray
 
+    @classmethod
+    def trusted(cls, p_PCf, J_PCf, p_OCo, T_O, n_O) -> ContactKinematics:
+        """Without the checks, for the filter's own data (valid by construction), which it
+        builds for every contact at every step; the arrays are not copied or frozen."""
+        self = object.__new__(cls)
+        for name, value in (("p_PCf", p_PCf), ("J_PCf", J_PCf), ("p_OCo", p_OCo),
+                            ("T_O", T_O), ("n_O", n_O)):
+            object.__setattr__(self, name, value)
+        return self
+
     def __post_init__(self):
         # Runs on the estimator's hot path (several contacts per step): cheap checks only.
         J = np.asarray(self.J_PCf)

@@ -129,6 +129,8 @@ class InHandFilter:
             rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
             f_min=config.f_min)
         self._gates: dict[int, float] = {}
+        # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
+        self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
     # -- inputs -------------------------------------------------------------------------
     def sample_problem(self, q, v, tau) -> str:
@@ -192,8 +194,8 @@ class InHandFilter:
             return []
         positions, jacobian = self.model.finger_points(
             [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
-        return [gm.ContactKinematics(p_PCf=positions[i], J_PCf=jacobian[3 * i: 3 * i + 3],
-                                     p_OCo=c.p_OCo, T_O=c.T_O, n_O=c.n_O)
+        return [gm.ContactKinematics.trusted(positions[i], jacobian[3 * i: 3 * i + 3],
+                                             c.p_OCo, c.T_O, c.n_O)
                 for i, c in enumerate(state.contacts)]
 
     def joint_displacement(self, state: FilterState, q, v, dt: float) -> np.ndarray:
@@ -312,25 +314,26 @@ class InHandFilter:
             nu = (gm.finger_points(contacts) - c_o).ravel()
             H = gm.object_contact_points_jacobian(state.R_PO, contacts, self.force_dim)
             R = self.r_q * J @ J.T
-            for i, (contact, kin) in enumerate(zip(state.contacts, contacts, strict=True)):
-                R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += self.contact_point_covariance(
-                    contact.link, state.R_PO @ kin.n_O)
+            normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
+            blocks = self.contact_point_covariance([c.link for c in state.contacts], normals)
+            for i, block in enumerate(blocks):
+                R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += block
             return nu, H, R
         nu, H = gm.joint_position_innovation_at_measurement(
             state.R_PO, state.p_PO, contacts, force_dim=self.force_dim)
         return nu[rows], H[rows], self.r_q * np.eye(len(rows))
 
-    def contact_point_covariance(self, link: int, n_P: np.ndarray) -> np.ndarray:
-        """(3, 3) model error of c_f − c_o: a fingertip sphere touches at one point; a flat
-        link face touches over an area (where along it is ill-defined) and its GJK depth is
-        that of its deepest edge."""
+    def contact_point_covariance(self, links: list[int], n_P: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) model error of c_f − c_o per contact (normals n_P (n, 3)): a fingertip
+        sphere touches at one point; a flat link face touches over an area (where along it
+        is ill-defined) and its GJK depth is that of its deepest edge."""
         config = self.config
-        if link in self.model.link_spheres:
-            return self.model_error_scale * config.sigma_contact_position**2 * np.eye(3)
-        normal = np.outer(n_P, n_P)
-        return self.model_error_scale * (
-            config.sigma_flat_contact_normal**2 * normal
-            + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
+        normal = np.einsum("ki,kj->kij", n_P, n_P)
+        flat = (config.sigma_flat_contact_normal**2 * normal
+                + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
+        sphere = np.array([link in self.model.link_spheres for link in links])
+        flat[sphere] = config.sigma_contact_position**2 * np.eye(3)
+        return self.model_error_scale * flat
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
         state.p_PO = state.p_PO + delta[:3]
@@ -419,8 +422,8 @@ class InHandFilter:
         return [contacts[i] for i in keep]
 
     def add_contacts(self, state: FilterState, t: float, tau_ext: np.ndarray, contacts) -> None:
-        touching = frozenset(c.link for c in state.contacts)
-        candidates = self.model.link_object_distances(self.config.detection_distance, touching)
+        skip = frozenset(c.link for c in state.contacts) | self._unfelt
+        candidates = self.model.link_object_distances(self.config.detection_distance, skip)
         if not candidates:
             return
         if self.config.detection_torque == "residual" and state.contacts:

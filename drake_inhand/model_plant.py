@@ -93,6 +93,8 @@ class EstimatorModel:
         self._object_geometries = set(plant.GetCollisionGeometriesForBody(self._object_body))
         self._X_BG = {g: inspector.GetPoseInFrame(g)
                       for g in list(self._geometry_link) + list(self._object_geometries)}
+        # The same poses as numpy (R, p): the distance query converts witness points per pair.
+        self._R_BG = {g: (X.rotation().matrix(), X.translation()) for g, X in self._X_BG.items()}
         # Links whose only collision shape is a sphere (fingertips): centre in L and radius.
         self.link_spheres: dict[int, tuple[np.ndarray, float]] = {}
         for i, body in enumerate(links):
@@ -110,6 +112,8 @@ class EstimatorModel:
             CollisionFilterDeclaration().ExcludeWithin(hand_geometries))
         self._query_port = scene_graph.get_query_output_port()
         self._scene_graph_context = scene_graph_context
+        self._link_geometries = [plant.GetCollisionGeometriesForBody(body) for body in links]
+        self._skipped = (frozenset(), None)  # links left out of distance queries, filter id
 
     @property
     def num_joints(self) -> int:
@@ -156,12 +160,13 @@ class EstimatorModel:
                               ) -> list[LinkObjectDistance]:
         """Per hand link not in ``skip``, its closest approach to the object within
         ``max_distance`` (m)."""
+        self._skip_links(frozenset(skip))
         query = self._query_port.Eval(self._scene_graph_context)
         best = {}  # link -> (distance, pair, object geometry is A)
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
             object_is_A = pair.id_A in self._object_geometries
             link = self._geometry_link.get(pair.id_B if object_is_A else pair.id_A)
-            if link is None or link in skip or (link in best and best[link][0] <= pair.distance):
+            if link is None or (link in best and best[link][0] <= pair.distance):
                 continue
             best[link] = (pair.distance, pair, object_is_A)
         results = []
@@ -173,11 +178,29 @@ class EstimatorModel:
             else:
                 object_id, link_id = pair.id_B, pair.id_A
                 p_GCo, p_GCf, n_W = pair.p_BCb, pair.p_ACa, pair.nhat_BA_W
+            R_BG, p_BG = self._R_BG[link_id]
+            p_BCf = R_BG @ p_GCf + p_BG
+            X_PB = query.GetPoseInWorld(link_id)
             results.append(LinkObjectDistance(
-                link=link, distance=distance, p_PCf=_apply(query.GetPoseInWorld(link_id), p_GCf),
-                p_LCf=_apply(self._X_BG[link_id], p_GCf),
+                link=link, distance=distance, p_PCf=_apply(X_PB, p_GCf), p_LCf=p_BCf,
                 p_PCo=_apply(query.GetPoseInWorld(object_id), p_GCo), n_P=np.asarray(n_W)))
         return results
+
+    def _skip_links(self, skip: frozenset) -> None:
+        """Filters the skipped links' pairs with the object out of the query itself: near
+        pairs cost a GJK/EPA each, and the skipped ones (links already in contact) are most
+        of them. The set changes only when contacts come or go."""
+        if skip == self._skipped[0]:
+            return
+        manager = self._scene_graph.collision_filter_manager(self._scene_graph_context)
+        if self._skipped[1] is not None:
+            manager.RemoveDeclaration(self._skipped[1])
+        filter_id = None
+        if skip:
+            links = GeometrySet([g for link in skip for g in self._link_geometries[link]])
+            filter_id = manager.ApplyTransient(CollisionFilterDeclaration().ExcludeBetween(
+                links, GeometrySet(list(self._object_geometries))))
+        self._skipped = (skip, filter_id)
 
     def nearest_surface_point(self, p_PQ: np.ndarray, threshold: float = 0.05):
         """The object's surface point nearest to Q (SurfacePoint), or None if none is within

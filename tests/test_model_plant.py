@@ -67,8 +67,13 @@ def test_link_distances_are_those_of_the_object_at_its_estimated_pose(model):
     m.set_configuration(q, away)
     assert m.link_object_distances(0.005) == []
     m.set_configuration(q, X_PO)
-    skip = frozenset(d.link for d in near)
-    assert all(d.link not in skip for d in m.link_object_distances(0.005, skip))
+    assert len(near) >= 3
+    skip = frozenset(d.link for d in near[:2])
+    rest = m.link_object_distances(0.005, skip)
+    assert [d.link for d in rest] == [d.link for d in near[2:]]
+    assert [d.distance for d in rest] == pytest.approx([d.distance for d in near[2:]])
+    # Skipping is a filter on the query: lifting it brings the links back.
+    assert [d.link for d in m.link_object_distances(0.005)] == [d.link for d in near]
 
 
 def test_surface_query_gives_the_outward_normal(model):
