@@ -74,6 +74,8 @@ class InHandPoseEstimator(LeafSystem):
         - pose_covariance
         - contacts
         - in_contact
+        - contact_forces
+        - contact_force_sigmas
         - diagnostics
         - diagnostics_vector
     """
@@ -106,6 +108,10 @@ class InHandPoseEstimator(LeafSystem):
         self.DeclareAbstractOutputPort(
             "contacts", lambda: AbstractValue.Make([]), self._calc_contacts)
         self.DeclareVectorOutputPort("in_contact", len(self._link_names), self._calc_in_contact)
+        self.DeclareVectorOutputPort("contact_forces", len(self._link_names),
+                                     self._calc_contact_forces)
+        self.DeclareVectorOutputPort("contact_force_sigmas", len(self._link_names),
+                                     self._calc_contact_force_sigmas)
         self.DeclareAbstractOutputPort(
             "diagnostics", lambda: AbstractValue.Make(EstimatorDiagnostics()),
             self._calc_diagnostics)
@@ -171,12 +177,10 @@ class InHandPoseEstimator(LeafSystem):
         state = self._filter_state(context)
         estimates = []
         for i, contact in enumerate(state.contacts):
-            force_index = 6 + self._filter.block * i + 2
             estimates.append(ContactEstimate(
                 link=self._link_names[contact.link],
                 p_PC=state.R_PO @ contact.p_OCo + state.p_PO, n_P=state.R_PO @ contact.n_O,
-                force=contact.force,
-                force_sigma=float(np.sqrt(state.P[force_index, force_index]))))
+                force=contact.force, force_sigma=self._force_sigma(state, i)))
         output.set_value(estimates)
 
     def _calc_in_contact(self, context, output):
@@ -184,6 +188,26 @@ class InHandPoseEstimator(LeafSystem):
         for contact in self._filter_state(context).contacts:
             touching[contact.link] = 1.0
         output.SetFromVector(touching)
+
+    def _per_link_forces(self, context, sigmas: bool) -> np.ndarray:
+        state = self._filter_state(context)
+        values = np.zeros(len(self._link_names))
+        for i, contact in enumerate(state.contacts):
+            values[contact.link] = self._force_sigma(state, i) if sigmas else contact.force
+        return values
+
+    def _force_sigma(self, state: FilterState, i: int) -> float:
+        # Contact i's block is [ξ (2), normal force, friction…] after the pose's 6.
+        index = 6 + self._filter.block * i + 2
+        return float(np.sqrt(state.P[index, index]))
+
+    def _calc_contact_forces(self, context, output):
+        """Per link, the normal force (N) of its contact; 0 without one."""
+        output.SetFromVector(self._per_link_forces(context, sigmas=False))
+
+    def _calc_contact_force_sigmas(self, context, output):
+        """Per link, the 1σ of its contact's normal force (N); 0 without one."""
+        output.SetFromVector(self._per_link_forces(context, sigmas=True))
 
     def _calc_diagnostics(self, context, output):
         state = self._filter_state(context)

@@ -65,6 +65,9 @@ class FilterState:
     kinematics_prev: tuple | None = None
     v_prev: np.ndarray | None = None  # measured v of the last accepted step
     t_prev: float | None = None
+    # Stamp of the last sample offered, accepted or not: a driver that ticks faster than its
+    # source offers the same sample again, which is no new information.
+    t_last_sample: float | None = None
     rejected_samples: int = 0
     rejected_updates: int = 0
     consecutive_rejections: int = 0
@@ -164,6 +167,16 @@ class InHandFilter:
 
     # -- the step -----------------------------------------------------------------------
     def step(self, state: FilterState, t: float, q, v, tau) -> None:
+        """One filter step on the sample (q, v, tau) stamped t (s); a sample with the stamp
+        of the last one is that sample again and is skipped, one from before it rejected."""
+        last = state.t_last_sample
+        if last is not None and t <= last:
+            state.rejected_samples += int(t < last or not np.isfinite(t))
+            return
+        if not np.isfinite(t):
+            state.rejected_samples += 1
+            return
+        state.t_last_sample = t
         problem = self.sample_problem(q, v, tau)
         if problem:
             state.rejected_samples += 1

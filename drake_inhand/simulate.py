@@ -108,6 +108,8 @@ class EstimateLog:
     X_PO: np.ndarray  # (N, 4, 4)
     P_pose: np.ndarray  # (N, 6, 6)
     in_contact: np.ndarray  # (N, L) bool
+    forces: np.ndarray  # (N, L) normal force (N) of each link's contact, 0 without one
+    force_sigmas: np.ndarray  # (N, L) its 1σ (N)
     diagnostics: dict  # name -> (N,)
     link_is_felt: list
 
@@ -126,6 +128,8 @@ class EstimateLog:
                    X_PO=data["X_PO_matrix"][rows].reshape(-1, 4, 4),
                    P_pose=data["pose_covariance"][rows].reshape(-1, 6, 6),
                    in_contact=data["in_contact"][rows] > 0.5,
+                   forces=data["contact_forces"][rows],
+                   force_sigmas=data["contact_force_sigmas"][rows],
                    diagnostics={k: v[rows] for k, v in diagnostics.items()},
                    link_is_felt=list(link_is_felt))
 

@@ -145,7 +145,7 @@ def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor
     period = scenario.estimator.period
     loggers = {name: LogVectorOutput(estimator.GetOutputPort(name), builder, period)
                for name in ("X_PO_matrix", "pose_covariance", "in_contact",
-                            "diagnostics_vector")}
+                            "contact_forces", "contact_force_sigmas", "diagnostics_vector")}
     return estimator, loggers
 
 

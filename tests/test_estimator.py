@@ -84,10 +84,31 @@ def test_a_sample_of_the_wrong_size_is_rejected(power_grasp, power_grasp_run):
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           scenario.estimator)
     filter_.step(state, 0.0, log.q[0][:15], log.v[0], log.tau[0])
-    filter_.step(state, 0.0, log.q[0], log.v[0], np.full(16, np.inf))
+    filter_.step(state, 0.001, log.q[0], log.v[0], np.full(16, np.inf))
     assert state.rejected_samples == 2 and state.steps == 0
-    filter_.step(state, 0.0, log.q[0], log.v[0], log.tau[0])
+    filter_.step(state, 0.002, log.q[0], log.v[0], log.tau[0])
     assert state.rejected_samples == 2 and state.steps == 1
+
+
+def test_a_repeated_stamp_is_skipped_and_an_earlier_one_rejected(power_grasp, power_grasp_run):
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    filter_ = InHandFilter(EstimatorModel(scenario), scenario.estimator, 0.002, 0.02, 0.02,
+                           "actuator")
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          scenario.estimator)
+    filter_.step(state, 0.010, log.q[0], log.v[0], np.full(16, np.nan))
+    # The same (bad) sample offered again, as a driver ticking faster than its source does:
+    # no new information, and not a second rejection.
+    filter_.step(state, 0.010, log.q[0], log.v[0], np.full(16, np.nan))
+    assert state.rejected_samples == 1
+    filter_.step(state, 0.011, log.q[1], log.v[1], log.tau[1])
+    filter_.step(state, 0.011, log.q[1], log.v[1], log.tau[1])
+    assert state.steps == 1 and state.rejected_samples == 1
+    for stamp in (0.005, float("nan")):
+        filter_.step(state, stamp, log.q[2], log.v[2], log.tau[2])
+    assert state.steps == 1 and state.rejected_samples == 3
+    assert state.t_prev == 0.011
 
 
 def test_pushing_fingers_give_positive_normal_forces(power_grasp, power_grasp_run):

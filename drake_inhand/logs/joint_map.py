@@ -1,0 +1,89 @@
+"""Log joints onto model joints: by name where they match, by a YAML joint map otherwise.
+
+A joint map file (loaded with ``yaml_load_typed``)::
+
+    # log joint (name, or index "0", "1", … for logs without names) -> model joint
+    joints:
+      "0": joint_0.0
+      "1": joint_1.0
+
+Without a map, a log with joint names must name every model joint; a log without names
+(LCM) with exactly as many joints as the model takes them in model order, which is Drake's
+Allegro driver order for the Allegro model.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+import numpy as np
+
+from drake_inhand.logs.joint_log import JointLog
+
+
+@dc.dataclass
+class JointMap:
+    # Log joint name (or index as a string) -> model joint name.
+    joints: dict[str, str] = dc.field(default_factory=dict)
+
+
+def load_joint_map(path) -> JointMap:
+    from pydrake.common.yaml import yaml_load_typed
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: joint map file does not exist")
+    try:
+        joint_map = yaml_load_typed(schema=JointMap, filename=str(path), defaults=JointMap())
+    except RuntimeError as error:
+        raise ValueError(f"{path}: not a joint map (expected a 'joints' mapping of log joint "
+                         f"to model joint): {error}") from error
+    targets = list(joint_map.joints.values())
+    duplicates = sorted({name for name in targets if targets.count(name) > 1})
+    if duplicates:
+        raise ValueError(f"{path}: field 'joints' maps several log joints onto "
+                         f"{', '.join(duplicates)}")
+    return joint_map
+
+
+def _names(names) -> str:
+    return ", ".join(names) if names else "(none)"
+
+
+def map_to_model(log: JointLog, model_joints: list[str], joint_map: JointMap | None = None,
+                 where: str = "joint map") -> JointLog:
+    """The log with its columns in model joint order and named as the model's joints.
+
+    Raises ValueError when a model joint has no column, listing the model's and the log's
+    joint names, or when the map names a joint the log or the model does not have.
+    """
+    columns = {name: j for j, name in enumerate(log.joint_names)}
+    if joint_map is not None and joint_map.joints:
+        unknown_log = [name for name in joint_map.joints if name not in columns]
+        unknown_model = [name for name in joint_map.joints.values() if name not in model_joints]
+        if unknown_log:
+            raise ValueError(f"{where}: maps log joints the log does not have: "
+                             f"{_names(unknown_log)}; {log.source} has {_names(log.joint_names)}")
+        if unknown_model:
+            raise ValueError(f"{where}: maps onto joints the model does not have: "
+                             f"{_names(unknown_model)}; the model has {_names(model_joints)}")
+        to_model = {model: columns[name] for name, model in joint_map.joints.items()}
+    elif log.indexed and len(log.joint_names) == len(model_joints):
+        to_model = {model: j for j, model in enumerate(model_joints)}
+    else:
+        to_model = {name: columns[name] for name in model_joints if name in columns}
+    missing = [name for name in model_joints if name not in to_model]
+    if missing:
+        hint = ("pass a joint map (--joint-map FILE) from the log's indices to model joints"
+                if log.indexed else "pass a joint map (--joint-map FILE) to say which is which")
+        raise ValueError(
+            f"{log.source}: the log's joints do not cover the model's: missing "
+            f"{_names(missing)}. Model joints: {_names(model_joints)}. Log joints: "
+            f"{_names(log.joint_names)}. {hint[0].upper()}{hint[1:]}")
+    order = np.array([to_model[name] for name in model_joints])
+
+    def pick(array):
+        return None if array is None else array[:, order]
+    return dc.replace(log, joint_names=list(model_joints), q=pick(log.q), v=pick(log.v),
+                      tau=pick(log.tau), warnings=list(log.warnings), indexed=False)

@@ -1,0 +1,126 @@
+"""Joint states from Drake LCM logs: ``lcmt_allegro_status`` on one channel.
+
+Read with the PyPI ``lcm`` package's ``EventLog`` and Drake's own ``lcmt_allegro_status``
+type. The message has no joint names: columns are indices "0", "1", …, in the order of
+Drake's Allegro driver (index, middle, ring finger, thumb; 4 joints each). Torque is
+``joint_torque_commanded`` (the actuator torque the driver applied); velocity is
+``joint_velocity_estimated``. Time is ``utime`` unless it is zero everywhere, then the log's
+receive time, with a warning.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from drake_inhand.logs.joint_log import JointLog, monotonic_samples
+
+DEFAULT_CHANNEL = "ALLEGRO_STATUS"
+# An LCM log event starts with this sync word, then event number, time, channel and data.
+SYNC_WORD = bytes.fromhex("eda1da01")
+EVENT_HEADER_BYTES = 4 + 8 + 8 + 4 + 4
+
+
+def is_lcm_log(path: Path) -> bool:
+    try:
+        with open(path, "rb") as file:
+            return file.read(4) == SYNC_WORD
+    except OSError:
+        return False
+
+
+def load_allegro_lcm_log(path, channel: str = DEFAULT_CHANNEL) -> JointLog:
+    """The ``lcmt_allegro_status`` messages on ``channel`` as a JointLog (actuator torque).
+
+    Raises ValueError naming the file for a file that is not an LCM log, a missing channel
+    (the error lists the channels present) or messages that do not decode. A log cut off in
+    its last event replays the complete events, with a warning.
+    """
+    import lcm
+    from drake import lcmt_allegro_status
+
+    path = Path(path)
+    source = f"{path}, channel {channel}"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: LCM log does not exist")
+    if not is_lcm_log(path):
+        raise ValueError(f"{path}: not an LCM log (it does not start with the LCM sync word "
+                         f"{SYNC_WORD.hex()})")
+    events, channels, consumed = [], {}, 0
+    log = lcm.EventLog(str(path), "r")
+    try:
+        for event in log:
+            consumed += EVENT_HEADER_BYTES + len(event.channel.encode()) + len(event.data)
+            channels[event.channel] = channels.get(event.channel, 0) + 1
+            if event.channel == channel:
+                events.append(event)
+        size = log.size()
+    finally:
+        log.close()
+    warnings = []
+    if consumed < size:
+        warnings.append(f"{path}: the last {size - consumed} bytes do not form a complete "
+                        f"event (the log was cut off); replaying the {sum(channels.values())} "
+                        f"complete events")
+    if not events:
+        present = ", ".join(f"{name} ({count} events)" for name, count in sorted(channels.items()))
+        raise ValueError(f"{path}: no channel {channel!r}; the log has: "
+                         f"{present or 'no events'}")
+    messages = []
+    for k, event in enumerate(events):
+        try:
+            messages.append((event.timestamp, lcmt_allegro_status.decode(event.data)))
+        except ValueError as error:
+            raise ValueError(f"{source}: message {k} is not an lcmt_allegro_status "
+                             f"({error})") from error
+    return _joint_log(source, messages, warnings)
+
+
+def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
+    counts = [message.num_joints for _, message in messages]
+    m = max(counts)
+    n = len(messages)
+    fields = {"q": "joint_position_measured", "v": "joint_velocity_estimated",
+              "tau": "joint_torque_commanded"}
+    arrays = {key: np.full((n, m), np.nan) for key in fields}
+    empty = {key: 0 for key in fields}
+    for k, (_, message) in enumerate(messages):
+        for key, field in fields.items():
+            values = np.asarray(getattr(message, field), dtype=float)
+            if len(values) == 0:
+                empty[key] += 1
+            else:
+                arrays[key][k, :len(values)] = values
+    changes = [k for k in range(1, n) if counts[k] != counts[k - 1]]
+    if changes:
+        k = changes[0]
+        warnings.append(f"{source}: num_joints changes {len(changes)} time(s) (first at "
+                        f"message {k}: {counts[k - 1]} -> {counts[k]}); a sample without every "
+                        f"model joint is rejected")
+    if empty["q"] == n:
+        raise ValueError(f"{source}: no message has joint_position_measured values")
+    if empty["q"]:
+        warnings.append(f"{source}: {empty['q']} of {n} messages have an empty "
+                        f"joint_position_measured; their samples are rejected")
+    for key, label in (("v", "velocities"), ("tau", "torques")):
+        if empty[key] == n:
+            arrays[key] = None
+            warnings.append(f"{source}: no message has {fields[key]} values: the log has no "
+                            f"{label}")
+        elif empty[key]:
+            warnings.append(f"{source}: {empty[key]} of {n} messages have an empty "
+                            f"{fields[key]}; their samples are rejected")
+    utime = np.array([message.utime for _, message in messages], dtype=float)
+    if np.all(utime == 0):
+        t = 1e-6 * np.array([timestamp for timestamp, _ in messages], dtype=float)
+        warnings.append(f"{source}: every utime is zero; using the log's receive times")
+    else:
+        t = 1e-6 * utime
+    log = JointLog(source=source, t=t, joint_names=[str(j) for j in range(m)], q=arrays["q"],
+                   v=arrays["v"], tau=arrays["tau"], torque_kind="actuator",
+                   warnings=warnings, indexed=True)
+    keep, time_warnings = monotonic_samples(t, source, "message")
+    log = log.rows(keep)
+    log.warnings += time_warnings
+    return log
