@@ -52,6 +52,69 @@ def _simulate(args) -> int:
     return 0
 
 
+def _replay(args) -> int:
+    from drake_inhand.logs.joint_map import load_joint_map
+    from drake_inhand.logs.open_log import open_log
+    from drake_inhand.logs.trajectory_files import write_csv, write_tum
+    from drake_inhand.model_plant import EstimatorModel
+    from drake_inhand.replay import prepare_log, run_replay
+    from drake_inhand.scenario import load_scenario, resolve_scenario_path
+    from drake_inhand.visualize import start_meshcat
+
+    log = open_log(args.log, topic=args.topic, channel=args.channel,
+                   torque_kind=args.torque_kind)
+    scenario_name = args.scenario or log.scenario
+    if not scenario_name:
+        raise ValueError(f"{args.log}: the log does not name its hand and object; pass "
+                         f"--scenario NAME (a scenario in diagrams/ or a YAML file)")
+    name, scenario = load_scenario(scenario_name)
+    where = str(resolve_scenario_path(scenario_name))
+    if args.period is not None:
+        scenario.estimator.period = args.period
+    scenario.estimator.validate(where)
+    joint_map = load_joint_map(args.joint_map) if args.joint_map else None
+    joint_names = EstimatorModel(scenario).joint_names
+    prepared = prepare_log(log, joint_names, joint_map,
+                           str(args.joint_map) if args.joint_map else "joint map")
+    for warning in prepared.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    meshcat = start_meshcat() if (args.meshcat or args.html) else None
+    if args.meshcat:
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    result = run_replay(name, scenario, prepared, meshcat=meshcat, html=args.html,
+                        realtime_rate=1.0 if args.meshcat else 0.0, progress=not args.quiet)
+    summary = result.summary()
+    start, end = prepared.log.time_span
+    print(f"replayed {prepared.log.num_samples} samples of {args.log} ({end - start:.2f} s of "
+          f"log) with scenario {name} at {summary['realtime_factor']:.2f}x real time")
+    est, estimate = summary["estimator"], result.estimate
+    if "final_position_error_mm" in est:
+        _print_estimator(est, scenario.estimator.period)
+    else:
+        p = estimate.X_PO[-1, :3, 3] * 1e3
+        print(f"  final estimate p_PO = [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm with "
+              f"{int(estimate.diagnostics['num_contacts'][-1])} contacts; no truth in the log; "
+              f"{est['contacts_added']} contacts added, {est['contacts_removed']} removed; "
+              f"{est['rejected_samples']} samples rejected; step "
+              f"{est['step_time_ms_median']:.2f} ms median")
+    if args.tum:
+        print(f"  TUM trajectory: {write_tum(args.tum, result.log_times, estimate.X_PO)}")
+    if args.csv:
+        path = write_csv(args.csv, result.log_times, estimate.X_PO, estimate.P_pose,
+                         result.link_names, estimate.in_contact, estimate.forces,
+                         estimate.force_sigmas)
+        print(f"  CSV: {path}")
+    if result.html_path:
+        print(f"  recording: {result.html_path}")
+    if args.summary:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"  summary: {args.summary}")
+    if args.meshcat and sys.stdin.isatty():
+        input("Meshcat is still serving; press Enter to quit. ")
+    return 0
+
+
 def _print_estimator(est: dict, period: float) -> None:
     kind = "tilt" if "final_tilt_error_deg" in est else "orientation"
     print(f"  estimator ({1e3 * period:g} ms period): final error "
@@ -84,6 +147,29 @@ def make_parser() -> argparse.ArgumentParser:
                      help="override the estimator's period (s)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
+    replay = commands.add_parser(
+        "replay", help="run the estimator on a log: native .npz, ROS bag or LCM log")
+    replay.add_argument("log", type=Path, help="the log file (or ROS 2 bag directory)")
+    replay.add_argument("--scenario", help="hand, object and estimator settings (default: "
+                        "the scenario a native log names)")
+    source = replay.add_mutually_exclusive_group()
+    source.add_argument("--topic", help="ROS bag topic of sensor_msgs/JointState "
+                        "(default /joint_states)")
+    source.add_argument("--channel", help="LCM channel of lcmt_allegro_status "
+                        "(default ALLEGRO_STATUS)")
+    replay.add_argument("--joint-map", type=Path,
+                        help="YAML map from log joint names (or indices) to model joints")
+    replay.add_argument("--torque-kind", choices=("actuator", "external"),
+                        help="what the log's torques are (default: actuator for bags and LCM)")
+    replay.add_argument("--period", type=float, help="override the estimator's period (s)")
+    replay.add_argument("--meshcat", action="store_true",
+                        help="serve a live Meshcat view on 127.0.0.1 at real-time rate")
+    replay.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
+    replay.add_argument("--tum", type=Path, help="write the estimated X_PO in TUM format")
+    replay.add_argument("--csv", type=Path, help="write time, pose, sigma and contact forces")
+    replay.add_argument("--summary", type=Path, help="write a JSON summary")
+    replay.add_argument("--quiet", action="store_true", help="no progress bar")
+    replay.set_defaults(run=_replay)
     evaluate = commands.add_parser(
         "evaluate", help="every scenario over seeds with the estimator; prints the median table",
         add_help=False)

@@ -115,36 +115,52 @@ def contact_scores(truth: np.ndarray, estimate: np.ndarray) -> dict:
     return {"contact_precision": precision, "contact_recall": recall, "contact_f1": f1}
 
 
-def estimator_metrics(truth_t, X_PO_true, in_contact_true, X_PO_init, estimate_t,
-                      X_PO_est, P_pose, in_contact_est, step_times, counters: dict,
-                      axis_O=None, scored_links=None) -> dict:
+def estimator_metrics(estimate_t, X_PO_est, P_pose, in_contact_est, step_times,
+                      counters: dict, *, truth_t=None, X_PO_true=None, in_contact_true=None,
+                      X_PO_init=None, axis_O=None, scored_links=None) -> dict:
     """Everything the summary reports about the estimator, errors in mm and degrees.
 
-    ``estimate_t`` holds the time of the measurement each estimate used; truth is taken at
-    that instant. ``scored_links`` (bool over links) selects the links that contact detection
-    is scored on (links the joints can feel).
+    ``estimate_t`` holds the time of the measurement each estimate used; truth (at
+    ``truth_t``, on the same clock) is taken at that instant. Without ``X_PO_true`` the error
+    and NEES keys are left out, without ``in_contact_true`` the contact scores: a real log
+    has no truth to score against. ``scored_links`` (bool over links) selects the links that
+    contact detection is scored on (links the joints can feel).
     """
+    summary = {
+        "step_time_ms_median": 1e3 * float(np.median(step_times)),
+        "step_time_ms_p95": 1e3 * float(np.percentile(step_times, 95)),
+        **counters,
+    }
+    if truth_t is None or (X_PO_true is None and in_contact_true is None):
+        return summary
+    index = np.clip(np.searchsorted(truth_t, np.asarray(estimate_t) - 1e-9), 0,
+                    len(truth_t) - 1)
+    if X_PO_true is not None:
+        summary |= _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O)
+    if in_contact_true is not None:
+        links = (np.ones(in_contact_true.shape[1], bool) if scored_links is None
+                 else np.asarray(scored_links))
+        summary |= contact_scores(in_contact_true[index][:, links], in_contact_est[:, links])
+    return summary
+
+
+def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> dict:
     axis = None if axis_O is None else np.asarray(axis_O, dtype=float)
-    index = np.clip(np.searchsorted(truth_t, estimate_t - 1e-9), 0, len(truth_t) - 1)
     truth = X_PO_true[index]
     errors = np.array([pose_errors(a, b, axis) for a, b in zip(truth, X_PO_est, strict=True)])
     final_position, final_orientation = errors[-1]
-    no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
     nees_values = [nees(a, b, P, axis)[0] for a, b, P in zip(truth, X_PO_est, P_pose, strict=True)]
-    links = np.ones(in_contact_true.shape[1], bool) if scored_links is None else scored_links
     summary = {
         "final_position_error_mm": 1e3 * final_position,
         "final_orientation_error_deg": float(np.degrees(final_orientation)),
-        "no_tracking_position_error_mm": 1e3 * no_track_position,
-        "no_tracking_orientation_error_deg": float(np.degrees(no_track_orientation)),
         "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(errors[:, 0] ** 2))),
-        "step_time_ms_median": 1e3 * float(np.median(step_times)),
-        "step_time_ms_p95": 1e3 * float(np.percentile(step_times, 95)),
         "nees_mean": float(np.mean(nees_values)),
         "nees_dof": 6 if axis is None else 5,
-        **contact_scores(in_contact_true[index][:, links], in_contact_est[:, links]),
-        **counters,
     }
+    if X_PO_init is not None:
+        no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
+        summary["no_tracking_position_error_mm"] = 1e3 * no_track_position
+        summary["no_tracking_orientation_error_deg"] = float(np.degrees(no_track_orientation))
     if axis is not None:
         summary["final_tilt_error_deg"] = summary["final_orientation_error_deg"]
     return summary

@@ -5,9 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-# A periodic event at n·period and a stamp k/rate meant to coincide differ by round-off;
-# far below any sample spacing a real log has.
-TIME_TOLERANCE = 1e-7
+from drake_inhand.sensors import STAMP_TOLERANCE
 
 
 class LogReplaySource(LeafSystem):
@@ -83,5 +81,5 @@ class LogReplaySource(LeafSystem):
 
     def sample_index(self, time: float) -> int:
         """The last sample at or before simulation time ``time`` (the first before it)."""
-        k = int(np.searchsorted(self._t, time + TIME_TOLERANCE, side="right")) - 1
+        k = int(np.searchsorted(self._t, time + STAMP_TOLERANCE, side="right")) - 1
         return max(k, 0)

@@ -21,6 +21,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 TORQUE_KINDS = ("actuator", "external")
 """Allowed values of :attr:`JointSensorConfig.torque_kind`."""
 
+STAMP_TOLERANCE = 1e-7
+"""A sample stamped t is visible from t − STAMP_TOLERANCE (s) on: event times meant to
+coincide (n·50 ms and k·1 ms) differ by round-off, far below any sample spacing."""
+
 @dc.dataclass
 class JointSensorConfig:
     """Noise, bias, quantisation and rate of the joint sensors (all SI units)."""
@@ -197,7 +201,9 @@ class JointSensorModel(LeafSystem):
         - sample_time
 
     All ports are vectors of size m = ``num_joints`` except ``sample_time`` (size 1), the time
-    in seconds of the sample the other outputs hold.
+    in seconds of the sample the other outputs hold. The outputs are causal: at time t they
+    hold the newest sample stamped at or before t (within ``STAMP_TOLERANCE``), whichever
+    order Drake runs events meant to be simultaneous in.
 
     A periodic discrete update at ``config.rate_hz`` (offset 0) takes sample k at
     ``t_k = k / rate_hz`` and stores ``q = q_true + bias_q + sigma_q·n``,
@@ -251,6 +257,13 @@ class JointSensorModel(LeafSystem):
         self._v_state = self.DeclareDiscreteState(BasicVector(nan_vector))
         self._tau_state = self.DeclareDiscreteState(BasicVector(nan_vector))
         self._sample_time_state = self.DeclareDiscreteState(BasicVector([np.nan]))
+        # The sample before the newest, in the same layout: the newest one is stamped a
+        # period ahead of the update that took it (counted samples, below).
+        self._previous_states = [self.DeclareDiscreteState(BasicVector(nan_vector))
+                                 for _ in range(3)] + [
+                                     self.DeclareDiscreteState(BasicVector([np.nan]))]
+        self._newest_states = [self._q_state, self._v_state, self._tau_state,
+                               self._sample_time_state]
 
         # Events.
         # Samples are counted, not derived from the event time: with Drake's sampled output
@@ -261,11 +274,15 @@ class JointSensorModel(LeafSystem):
             period_sec=1.0 / config.rate_hz, offset_sec=0.0, update=self._take_next_sample
         )
 
-        # Output ports.
-        self._q_port = self.DeclareStateOutputPort("q", self._q_state)
-        self._v_port = self.DeclareStateOutputPort("v", self._v_state)
-        self._tau_port = self.DeclareStateOutputPort("tau", self._tau_state)
-        self._sample_time_port = self.DeclareStateOutputPort("sample_time", self._sample_time_state)
+        # Output ports: of the two held samples, the newest one whose stamp has come.
+        ports = []
+        for name, group, size in (("q", 0, self._num_joints), ("v", 1, self._num_joints),
+                                  ("tau", 2, self._num_joints), ("sample_time", 3, 1)):
+            ports.append(self.DeclareVectorOutputPort(
+                name, size, lambda context, output, group=group: output.SetFromVector(
+                    self._visible(context, group)),
+                prerequisites_of_calc={self.time_ticket(), self.xd_ticket()}))
+        self._q_port, self._v_port, self._tau_port, self._sample_time_port = ports
 
     @property
     def torque_kind(self):
@@ -303,12 +320,24 @@ class JointSensorModel(LeafSystem):
     def get_sample_time_output_port(self):
         return self._sample_time_port
 
+    def _visible(self, context, group: int) -> np.ndarray:
+        newest_time = context.get_discrete_state(self._sample_time_state).GetAtIndex(0)
+        use_newest = not newest_time > context.get_time() + STAMP_TOLERANCE
+        states = self._newest_states if use_newest else self._previous_states
+        return context.get_discrete_state(states[group]).value()
+
     def _take_first_sample(self, context, discrete_state):
         self._take_sample(context, discrete_state, 0)
+        for newest, previous in zip(self._newest_states, self._previous_states, strict=True):
+            discrete_state.get_mutable_vector(previous).SetFromVector(
+                discrete_state.get_vector(newest).value())
 
     def _take_next_sample(self, context, discrete_state):
         held_time = context.get_discrete_state(self._sample_time_state).GetAtIndex(0)
         index = 0 if np.isnan(held_time) else sample_index_at(held_time, self._config.rate_hz) + 1
+        for newest, previous in zip(self._newest_states, self._previous_states, strict=True):
+            discrete_state.get_mutable_vector(previous).SetFromVector(
+                context.get_discrete_state(newest).value())
         self._take_sample(context, discrete_state, index)
 
     def _take_sample(self, context, discrete_state, index: int):

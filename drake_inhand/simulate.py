@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from drake_inhand import metrics
 from drake_inhand.logs.native import NativeLog
 from drake_inhand.scenario import Scenario
+from drake_inhand.sensors import STAMP_TOLERANCE
 from drake_inhand.simulation import build_simulation
 from drake_inhand.visualize import frame_camera, write_recording
 
@@ -70,12 +71,15 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     simulator.set_target_realtime_rate(realtime_rate)
     simulator.Initialize()
     wall_start = time.perf_counter()
-    bar = _progress_bar(duration, name, progress)
+    bar = progress_bar(duration, name, progress)
     steps = int(np.ceil(duration / PROGRESS_CHUNK_S))
     for k in range(1, steps + 1):
         simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, duration))
         if bar is not None:
             bar.update(simulator.get_context().get_time() - bar.n)
+    # Just past the end: the updates due at `duration` run, so the estimator takes the last
+    # sample (stamped `duration`) as a replay of the log does.
+    simulator.AdvanceTo(duration + STAMP_TOLERANCE)
     if bar is not None:
         bar.close()
     wall_time = time.perf_counter() - wall_start
@@ -83,8 +87,7 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     context = simulator.get_context()
     estimate = None
     if sim.estimator is not None:
-        estimate = EstimateLog.from_loggers(sim.estimator_loggers, context,
-                                            sim.estimator.link_is_felt)
+        estimate = EstimateLog.from_loggers(sim.estimator_loggers, context, sim.estimator)
     return SimulationResult(name, seed, duration, wall_time,
                             collect_log(sim, context, name, seed),
                             manipulation_start(scenario), html_path, estimate,
@@ -114,10 +117,16 @@ class EstimateLog:
     link_is_felt: list
 
     @classmethod
-    def from_loggers(cls, loggers, context, link_is_felt) -> EstimateLog:
+    def from_loggers(cls, loggers, context, estimator) -> EstimateLog:
+        """The logged outputs, and the estimator's outputs at the end (``context``, the root
+        context): a logger publishes before the updates due at its time, so the last step's
+        estimate is in no log."""
         from drake_inhand.estimator import DIAGNOSTICS
 
-        data = {key: logger.FindLog(context).data().T for key, logger in loggers.items()}
+        estimator_context = estimator.GetMyContextFromRoot(context)
+        data = {key: np.vstack([logger.FindLog(context).data().T,
+                                estimator.GetOutputPort(key).Eval(estimator_context)])
+                for key, logger in loggers.items()}
         diagnostics = {name: data["diagnostics_vector"][:, i]
                        for i, name in enumerate(DIAGNOSTICS)}
         keep = np.isfinite(diagnostics["time"])
@@ -131,26 +140,30 @@ class EstimateLog:
                    forces=data["contact_forces"][rows],
                    force_sigmas=data["contact_force_sigmas"][rows],
                    diagnostics={k: v[rows] for k, v in diagnostics.items()},
-                   link_is_felt=list(link_is_felt))
+                   link_is_felt=list(estimator.link_is_felt))
 
-    def summary(self, log: NativeLog, symmetry_axis_O) -> dict:
+    def summary(self, log, symmetry_axis_O, start_time: float = 0.0) -> dict:
+        """The estimator keys of a run's summary against ``log`` (a NativeLog or JointLog);
+        its truth, where it has any, is on the log's clock, which starts at ``start_time``."""
         last = {k: int(v[-1]) for k, v in self.diagnostics.items()
                 if k in ("rejected_samples", "rejected_updates", "contacts_added",
                          "contacts_removed")}
         return metrics.estimator_metrics(
-            log.t, log.X_PO_true, log.in_contact, log.X_PO_init, self.t, self.X_PO,
-            self.P_pose, self.in_contact, self.diagnostics["step_time_s"], last,
-            axis_O=symmetry_axis_O, scored_links=np.array(self.link_is_felt))
+            self.t, self.X_PO, self.P_pose, self.in_contact, self.diagnostics["step_time_s"],
+            last, truth_t=log.t - start_time, X_PO_true=log.X_PO_true,
+            in_contact_true=log.in_contact, X_PO_init=log.X_PO_init, axis_O=symmetry_axis_O,
+            scored_links=np.array(self.link_is_felt))
 
 
-def _progress_bar(duration: float, name: str, enabled: bool):
+def progress_bar(duration: float, name: str, enabled: bool, unit: str = "sim s"):
+    """A tqdm bar over ``duration`` seconds of simulated (or replayed) time; None if off."""
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=duration, unit="sim s", desc=name,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} sim s "
-                           "[{elapsed}<{remaining}]")
+    return tqdm(total=duration, unit=unit, desc=name,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} " + unit
+                           + " [{elapsed}<{remaining}]")
 
 
 def collect_log(sim, root_context, name: str, seed: int) -> NativeLog:

@@ -129,8 +129,10 @@ def initial_pose_covariance(scenario: Scenario) -> np.ndarray:
 
 
 def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor_outputs,
-                  torque_kind: str):
-    """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports."""
+                  torque_kind: str, sigma_v: float | None = None):
+    """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports.
+
+    ``sigma_v`` overrides the sensor's velocity noise (inf: no velocities, v is ignored)."""
     # Imported here: model_plant builds on this module's model helpers.
     from drake_inhand.estimator import InHandPoseEstimator
     from drake_inhand.model_plant import EstimatorModel
@@ -138,7 +140,7 @@ def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor
     estimator = builder.AddNamedSystem("estimator", InHandPoseEstimator(
         EstimatorModel(scenario), scenario.estimator, X_PO_init=X_PO_init,
         P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
-        sigma_v=scenario.sensor.sigma_v,
+        sigma_v=scenario.sensor.sigma_v if sigma_v is None else sigma_v,
         sigma_tau=scenario.sensor.sigma_tau, torque_kind=torque_kind))
     for name, port in zip(("q", "v", "tau", "sample_time"), sensor_outputs, strict=True):
         builder.Connect(port, estimator.GetInputPort(name))

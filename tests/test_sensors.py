@@ -4,7 +4,8 @@ Sample convention (see ``JointSensorModel._take_next_sample``): samples are coun
 from the event time. The initialization event takes sample 0 (``sample_time`` 0, noise draw 0);
 each periodic update takes sample k = held index + 1, labelled ``k / rate_hz`` with noise
 ``standard_normal_draws(seed, k, m)``. So the update at ``t_j = j / rate_hz`` stores sample
-j + 1, and between ``t_j`` and ``t_(j+1)`` the outputs hold sample j + 1.
+j + 1, stamped t_(j+1); the outputs are causal and show it from t_(j+1) on: between ``t_j``
+and ``t_(j+1)`` they hold sample j.
 """
 
 import dataclasses as dc
@@ -76,13 +77,13 @@ def run_sensor(config, seed, query_times, start_time=0.0, sensor_state=None):
 def mid_sample_times(rate_hz, num_samples, first=0):
     """Times halfway between update times first .. first + num_samples - 1 and their successors.
 
-    Halfway between ``t_j`` and ``t_(j+1)`` the outputs hold sample j + 1 (module docstring).
+    Halfway between ``t_j`` and ``t_(j+1)`` the outputs hold sample j (module docstring).
     """
     return (np.arange(first, first + num_samples) + 0.5) / rate_hz
 
 
 def test_mean_and_std_match_bias_and_sigma_per_channel():
-    """Counted samples 1 .. n (read between the updates at t_0 .. t_(n-1)) have the configured
+    """Counted samples 0 .. n - 1 (read between the updates at t_0 .. t_n) have the configured
     bias and sigma, and independent noise per joint."""
     config = JointSensorConfig(
         rate_hz=1000.0,
@@ -94,10 +95,10 @@ def test_mean_and_std_match_bias_and_sigma_per_channel():
     )
     n = 2000
     out = run_sensor(config, seed=11, query_times=mid_sample_times(config.rate_hz, n))
-    # Every query saw a fresh sample (1 .. n: query j follows the update at t_j, which takes
-    # sample j + 1), so these are n independent measurements.
+    # Every query saw a fresh sample (0 .. n - 1: query j, between t_j and t_(j+1), sees
+    # sample j), so these are n independent measurements.
     np.testing.assert_allclose(
-        out["sample_time"], np.arange(1, n + 1) / config.rate_hz, rtol=0, atol=1e-12
+        out["sample_time"], np.arange(0, n) / config.rate_hz, rtol=0, atol=1e-12
     )
     for name, truth, bias, sigma in (
         ("q", Q_TRUE, np.array(config.bias_q), config.sigma_q),
@@ -160,10 +161,10 @@ def test_same_seed_is_bit_identical_and_different_seed_differs():
 
 def test_noise_depends_on_sample_index_not_history():
     """Counted samples: a new Simulator restarted from a context whose held sample index is k
-    reproduces samples k + 1, k + 2, ... bit for bit (noise of sample k is draw k only)."""
+    reproduces samples k, k + 1, ... bit for bit (noise of sample k is draw k only)."""
     rate_hz, k = 1000.0, 25
     config = JointSensorConfig(rate_hz=rate_hz)
-    # Query j (between t_j and t_(j+1)) holds sample j + 1: samples 1 .. 40.
+    # Query j (between t_j and t_(j+1)) holds sample j: samples 0 .. 39.
     from_zero = run_sensor(config, seed=7, query_times=mid_sample_times(rate_hz, 40))
     # The state a first run holds at t_k, before the update at t_k: sample k.
     diagram, sensor = build_sensor(config, seed=7)
@@ -176,7 +177,8 @@ def test_noise_depends_on_sample_index_not_history():
         for group in range(sensor_context.num_discrete_state_groups())
     ]
     assert held[SAMPLE_TIME_GROUP][0] == k / rate_hz
-    # A new simulator restarted from that state at t_k takes samples k + 1 .. 40.
+    # A new simulator restarted from that state at t_k takes samples k + 1 .. 40 and shows
+    # samples k .. 39.
     from_later = run_sensor(
         config,
         seed=7,
@@ -185,7 +187,7 @@ def test_noise_depends_on_sample_index_not_history():
         sensor_state=held,
     )
     np.testing.assert_allclose(
-        from_later["sample_time"], np.arange(k + 1, 41) / rate_hz, rtol=0, atol=1e-12
+        from_later["sample_time"], np.arange(k, 40) / rate_hz, rtol=0, atol=1e-12
     )
     for name in ("q", "v", "tau", "sample_time"):
         assert np.array_equal(from_zero[name][k:], from_later[name]), name
@@ -206,8 +208,8 @@ def test_repeated_evaluation_of_the_update_gives_the_same_sample():
             [update.get_vector(group).CopyToVector() for group in range(update.num_groups())]
         )
     for group in range(len(updates[0])):
-        assert np.array_equal(updates[0][group], updates[1][group]), group
-        assert np.array_equal(updates[0][group], updates[2][group]), group
+        assert np.array_equal(updates[0][group], updates[1][group], equal_nan=True), group
+        assert np.array_equal(updates[0][group], updates[2][group], equal_nan=True), group
     # Evaluating the update does not change the held sample.
     assert sensor_context.get_discrete_state(SAMPLE_TIME_GROUP).GetAtIndex(0) == 0.122
     expected = corrupt(Q_TRUE, 0.0, 0.002, 0.0, standard_normal_draws(3, 123, 3)[0])
@@ -216,8 +218,8 @@ def test_repeated_evaluation_of_the_update_gives_the_same_sample():
 
 
 def test_outputs_hold_between_samples_and_change_at_each_period():
-    """Counted samples: inside each interval [t_j, t_(j+1)) the outputs hold sample j + 1
-    (labelled (j + 1) / rate_hz); they change exactly once per period."""
+    """Counted samples: inside each interval [t_j, t_(j+1)) the outputs hold sample j
+    (labelled j / rate_hz); they change exactly once per period."""
     rate_hz = 100.0
     config = JointSensorConfig(rate_hz=rate_hz)
     # Query several times inside each interval [j/100, (j+1)/100).
@@ -226,7 +228,7 @@ def test_outputs_hold_between_samples_and_change_at_each_period():
     out = run_sensor(config, seed=1, query_times=times)
     # One sample per interval, the index going up by exactly one from interval to interval.
     np.testing.assert_allclose(
-        out["sample_time"], np.repeat(np.arange(1, 11) / rate_hz, 3), rtol=0, atol=1e-12
+        out["sample_time"], np.repeat(np.arange(0, 10) / rate_hz, 3), rtol=0, atol=1e-12
     )
     for name in ("q", "v", "tau"):
         held = out[name].reshape(10, 3, -1)
@@ -272,21 +274,44 @@ def test_update_at_time_zero_labels_a_constant_input_as_sample_one():
     """Counted samples assume the upstream is a discrete plant whose sampled output already
     holds x_(k+1) at the update at t_k. With a constant (non-plant) source that is not so: the
     periodic update at t = 0 reads the same input as the initialization event but stores it as
-    sample 1, labelled 1 / rate_hz, with noise draw 1."""
+    sample 1, stamped 1 / rate_hz, with noise draw 1. The outputs still show sample 0 at t = 0:
+    sample 1 is not visible before its stamp."""
     config = JointSensorConfig(rate_hz=500.0)
-    simulator, sensor, sensor_context, _ = read_after_initialize(config, seed=4)
+    simulator, sensor, sensor_context, first = read_after_initialize(config, seed=4)
     simulator.AdvanceTo(0.0)  # handles only the periodic update due at t = 0
     assert simulator.get_context().get_time() == 0.0
-    sample_time = sensor.get_sample_time_output_port().Eval(sensor_context)[0]
-    np.testing.assert_allclose(sample_time, 1.0 / config.rate_hz, rtol=0, atol=1e-15)
+    newest_time = sensor_context.get_discrete_state(SAMPLE_TIME_GROUP).GetAtIndex(0)
+    np.testing.assert_allclose(newest_time, 1.0 / config.rate_hz, rtol=0, atol=1e-15)
     draws = standard_normal_draws(4, 1, 3)
-    for name, truth, bias, sigma, row in (
-        ("q", Q_TRUE, 0.0, config.sigma_q, 0),
-        ("v", V_TRUE, 0.0, config.sigma_v, 1),
-        ("tau", TAU_TRUE, 0.0, config.sigma_tau, 2),
-    ):
-        measured = sensor.GetOutputPort(name).Eval(sensor_context)
-        assert np.array_equal(measured, corrupt(truth, bias, sigma, 0.0, draws[row])), name
+    for group, (truth, sigma) in enumerate(((Q_TRUE, config.sigma_q), (V_TRUE, config.sigma_v),
+                                            (TAU_TRUE, config.sigma_tau))):
+        newest = sensor_context.get_discrete_state(group).CopyToVector()
+        assert np.array_equal(newest, corrupt(truth, 0.0, sigma, 0.0, draws[group])), group
+    for name in ("q", "v", "tau", "sample_time"):
+        shown = sensor.GetOutputPort(name).Eval(sensor_context)
+        assert np.array_equal(shown, first[name]), name
+    # At its stamp it shows.
+    simulator.AdvanceTo(1.0 / config.rate_hz)
+    assert sensor.get_sample_time_output_port().Eval(sensor_context)[0] == 1.0 / config.rate_hz
+
+
+def test_a_sample_shows_at_its_stamp_whichever_event_runs_first():
+    """Round-off puts an event meant for t_j an ulp before or after the sensor's update at
+    t_j; at both, the outputs hold sample j, as a log replay at t_j would."""
+    config = JointSensorConfig(rate_hz=1000.0)
+    diagram, sensor = build_sensor(config, seed=0)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    t_j = 0.85
+    simulator.AdvanceTo(t_j)  # ends at t_j, before the update due at t_j
+    context = sensor.GetMyContextFromRoot(simulator.get_context())
+    before = sensor.get_sample_time_output_port().Eval(context)[0]
+    simulator.AdvanceTo(np.nextafter(t_j, 1.0))  # the update at t_j has run
+    updated = simulator.get_context().Clone()
+    updated.SetTime(t_j)
+    after = sensor.get_sample_time_output_port().Eval(sensor.GetMyContextFromRoot(updated))[0]
+    assert context.get_discrete_state(SAMPLE_TIME_GROUP).GetAtIndex(0) > t_j  # sample j + 1
+    assert before == after == pytest.approx(t_j, abs=1e-12)
 
 
 def test_torque_kind_property():

@@ -1,0 +1,191 @@
+"""Replays a log through the estimator's diagram: LogReplaySource -> InHandPoseEstimator.
+
+The same estimator, configured by the same scenario, as in the simulation; the log replaces
+the simulated hand. A log is checked against the model before anything runs (joints,
+torques, velocities, bad samples) and what could not be used is said, with counts.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_inhand.logs.joint_log import JointLog
+from drake_inhand.logs.joint_map import JointMap, map_to_model
+from drake_inhand.replay_source import LogReplaySource
+from drake_inhand.scenario import Scenario
+from drake_inhand.sensors import STAMP_TOLERANCE
+from drake_inhand.simulate import PROGRESS_CHUNK_S, EstimateLog, progress_bar
+from drake_inhand.simulation import add_estimator
+
+
+@dc.dataclass
+class PreparedLog:
+    """A log in model joint order, ready for the source, and what replay can do with it."""
+
+    log: JointLog
+    # False when the log has no velocities: the motion model then uses Δq alone.
+    has_velocity: bool
+    warnings: list[str]
+
+
+def prepare_log(log: JointLog, model_joints: list[str], joint_map: JointMap | None = None,
+                where: str = "joint map") -> PreparedLog:
+    """Maps the joints and checks what the estimator needs.
+
+    Raises ValueError when the log cannot drive the estimator (a model joint missing, no
+    torques at all); the message carries every warning found before, so that one run tells
+    everything wrong with a log.
+    """
+    try:
+        mapped = map_to_model(log, model_joints, joint_map, where)
+    except ValueError as error:
+        raise ValueError(_with_warnings(str(error), log.warnings)) from error
+    warnings = list(mapped.warnings)
+    if mapped.tau is None:
+        raise ValueError(_with_warnings(
+            f"{log.source}: the log has no joint torques; the estimator detects contacts and "
+            f"estimates forces and pose from them, so it cannot run on joint positions alone",
+            warnings))
+    has_velocity = mapped.v is not None
+    if not has_velocity:
+        mapped = dc.replace(mapped, v=np.zeros_like(mapped.q), warnings=warnings)
+        warnings.append(f"{log.source}: without velocities the motion model uses the change "
+                        f"of q alone and joint damping is not compensated")
+    bad = ~(np.isfinite(mapped.q).all(axis=1) & np.isfinite(mapped.v).all(axis=1)
+            & np.isfinite(mapped.tau).all(axis=1))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        fields = [name for name in ("q", "v", "tau")
+                  if not np.isfinite(getattr(mapped, name)[k]).all()]
+        warnings.append(f"{log.source}: {int(bad.sum())} of {len(bad)} samples have NaN or "
+                        f"infinite model-joint values (first: sample {k}, in "
+                        f"{', '.join(fields)}); the estimator rejects and counts them")
+    if bad.all():
+        raise ValueError(_with_warnings(f"{log.source}: no sample has finite values for every "
+                                        f"model joint", warnings))
+    return PreparedLog(mapped, has_velocity, warnings)
+
+
+def _with_warnings(message: str, warnings: list[str]) -> str:
+    if not warnings:
+        return message
+    return message + "\nAlso found:\n" + "\n".join(f"  - {w}" for w in warnings)
+
+
+@dc.dataclass
+class ReplayDiagram:
+    diagram: object
+    source: LogReplaySource
+    estimator: object
+    loggers: dict
+    visualizer: object = None
+
+
+def initial_estimate(prepared: PreparedLog, scenario: Scenario) -> RigidTransform:
+    """The log's own initial estimate, else the scenario's object pose."""
+    if prepared.log.X_PO_init is not None:
+        return RigidTransform(prepared.log.X_PO_init)
+    return scenario.object.X_PO.GetDeterministicValue()
+
+
+def build_replay(scenario: Scenario, prepared: PreparedLog, meshcat=None) -> ReplayDiagram:
+    log = prepared.log
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("log_replay", LogReplaySource(
+        log.t, log.q, log.v, log.tau, log.X_PO_true))
+    sigma_v = scenario.sensor.sigma_v if prepared.has_velocity else np.inf
+    estimator, loggers = add_estimator(
+        builder, scenario, initial_estimate(prepared, scenario),
+        [source.GetOutputPort(name) for name in ("q", "v", "tau", "sample_time")],
+        log.torque_kind, sigma_v=sigma_v)
+    visualizer = None
+    if meshcat is not None:
+        from drake_inhand.replay_view import add_replay_view
+
+        visualizer = add_replay_view(builder, scenario, source.GetOutputPort("q"),
+                                     estimator.GetOutputPort("X_PO_matrix"), meshcat)
+    diagram = builder.Build()
+    diagram.set_name("drake_inhand_replay")
+    return ReplayDiagram(diagram, source, estimator, loggers, visualizer)
+
+
+@dc.dataclass
+class ReplayResult:
+    scenario_name: str
+    prepared: PreparedLog
+    estimate: EstimateLog
+    wall_time_s: float
+    # Log-clock time (s) of the replay's time 0, the first sample.
+    start_time: float
+    link_names: list[str] = dc.field(default_factory=list)
+    symmetry_axis_O: list | None = None
+    html_path: Path | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.prepared.log.t[-1] - self.prepared.log.t[0])
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_time_s
+
+    @property
+    def log_times(self) -> np.ndarray:
+        """The estimates' sample stamps on the log's clock (s)."""
+        return self.estimate.t + self.start_time
+
+    def summary(self) -> dict:
+        log = self.prepared.log
+        return {
+            "scenario": self.scenario_name,
+            "log": log.source,
+            "samples": log.num_samples,
+            "time_span_s": list(log.time_span),
+            "duration_s": self.duration_s,
+            "realtime_factor": self.realtime_factor,
+            "warnings": list(self.prepared.warnings),
+            "estimator": self.estimate.summary(log, self.symmetry_axis_O, self.start_time),
+        }
+
+
+def run_replay(name: str, scenario: Scenario, prepared: PreparedLog, *, meshcat=None,
+               html: Path | None = None, realtime_rate: float = 0.0,
+               progress: bool = True) -> ReplayResult:
+    """Runs the replay diagram over the whole log and collects the estimates."""
+    from drake_inhand.visualize import frame_camera, write_recording
+
+    replay = build_replay(scenario, prepared, meshcat)
+    if meshcat is not None:
+        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue(),
+                     scenario.camera.position_P, scenario.camera.target_P)
+        if html is not None:
+            replay.visualizer.StartRecording()
+    simulator = Simulator(replay.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+    duration = replay.source.duration
+    bar = progress_bar(duration, name, progress, unit="log s")
+    wall_start = time.perf_counter()
+    # Just past the estimator's first tick at or after the last sample, which takes it.
+    period = scenario.estimator.period
+    end = period * np.ceil((duration - STAMP_TOLERANCE) / period) + STAMP_TOLERANCE
+    for k in range(1, int(np.ceil(end / PROGRESS_CHUNK_S)) + 1):
+        simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, end))
+        if bar is not None:
+            bar.update(min(simulator.get_context().get_time(), duration) - bar.n)
+    wall_time = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    html_path = write_recording(meshcat, replay.visualizer, html) if html is not None else None
+    estimate = EstimateLog.from_loggers(replay.loggers, simulator.get_context(),
+                                        replay.estimator)
+    return ReplayResult(name, prepared, estimate, wall_time, replay.source.start_time,
+                        replay.estimator.link_names, scenario.object.symmetry_axis_O or None,
+                        html_path)

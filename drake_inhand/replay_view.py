@@ -1,0 +1,65 @@
+"""What a replay shows in Meshcat: the hand at the logged joint angles and the object at the
+estimated pose, through a plant that only poses geometry (no dynamics)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser, ProcessModelDirectives
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+from drake_inhand import models
+from drake_inhand.scenario import Scenario
+from drake_inhand.simulation import HAND, OBJECT, hand_directives, hand_joints
+
+
+class ViewPositions(LeafSystem):
+    """Hand joint angles q (model joint order) and X_PO (16, row-major 4x4) -> the view
+    plant's generalized positions, with the object at X_WO = X_WP X_PO."""
+
+    def __init__(self, plant: MultibodyPlant, object_body, X_WP: RigidTransform):
+        super().__init__()
+        self._plant, self._object_body, self._X_WP = plant, object_body, X_WP
+        self._context = plant.CreateDefaultContext()
+        hand = plant.GetModelInstanceByName(HAND)
+        self._q_indices = np.array([joint.position_start()
+                                    for joint in hand_joints(plant, hand)])
+        self._q_port = self.DeclareVectorInputPort("q", len(self._q_indices))
+        self._X_PO_port = self.DeclareVectorInputPort("X_PO_matrix", 16)
+        self.DeclareVectorOutputPort("positions", plant.num_positions(), self._calc)
+
+    def _calc(self, context, output):
+        positions = self._plant.GetPositions(self._context).copy()
+        positions[self._q_indices] = self._q_port.Eval(context)
+        self._plant.SetPositions(self._context, positions)
+        X_PO = RigidTransform(np.reshape(self._X_PO_port.Eval(context), (4, 4)))
+        self._plant.SetFreeBodyPose(self._context, self._object_body, self._X_WP @ X_PO)
+        output.SetFromVector(self._plant.GetPositions(self._context))
+
+
+def add_replay_view(builder, scenario: Scenario, q_port, X_PO_port, meshcat):
+    """Hand and estimated object in Meshcat; returns the MeshcatVisualizer."""
+    from drake_inhand.visualize import add_meshcat_visualizer
+
+    scene_graph = builder.AddNamedSystem("view_scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    parser = Parser(plant)
+    models.configure_parser(parser)
+    X_WP = scenario.hand.X_WP.GetDeterministicValue()
+    ProcessModelDirectives(
+        hand_directives(scenario, X_WP, X_WP @ scenario.object.X_PO.GetDeterministicValue()),
+        parser)
+    plant.Finalize()
+    object_body = plant.GetBodyByName(scenario.object.body, plant.GetModelInstanceByName(OBJECT))
+    positions = builder.AddNamedSystem("view_positions", ViewPositions(plant, object_body, X_WP))
+    to_pose = builder.AddNamedSystem("view_poses", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(q_port, positions.GetInputPort("q"))
+    builder.Connect(X_PO_port, positions.GetInputPort("X_PO_matrix"))
+    builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(),
+                    scene_graph.get_source_pose_port(plant.get_source_id()))
+    return add_meshcat_visualizer(builder, scene_graph, meshcat)
