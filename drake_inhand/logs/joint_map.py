@@ -12,8 +12,6 @@ Without a map, a log with joint names must name every model joint; a log without
 Allegro driver order for the Allegro model.
 """
 
-from __future__ import annotations
-
 import dataclasses as dc
 from pathlib import Path
 

@@ -113,10 +113,10 @@ def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
                             f"{fields[key]}; their samples are rejected")
     utime = np.array([message.utime for _, message in messages], dtype=float)
     if np.all(utime == 0):
-        t = 1e-6 * np.array([timestamp for timestamp, _ in messages], dtype=float)
+        t = np.array([timestamp / 1e6 for timestamp, _ in messages])
         warnings.append(f"{source}: every utime is zero; using the log's receive times")
     else:
-        t = 1e-6 * utime
+        t = utime / 1e6
     log = JointLog(source=source, t=t, joint_names=[str(j) for j in range(m)], q=arrays["q"],
                    v=arrays["v"], tau=arrays["tau"], torque_kind="actuator",
                    warnings=warnings, indexed=True)

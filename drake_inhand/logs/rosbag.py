@@ -76,8 +76,9 @@ def _joint_log(source: str, messages: list, torque_kind: str) -> JointLog:
     malformed, joint_sets = [], []
     stamps, record = np.empty(n), np.empty(n)
     for k, (record_time, message) in enumerate(messages):
-        stamps[k] = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-        record[k] = 1e-9 * record_time
+        # Integer nanoseconds over 1e9 rounds once: k ms stamps give exactly k / 1000.
+        stamps[k] = (message.header.stamp.sec * 10**9 + message.header.stamp.nanosec) / 1e9
+        record[k] = record_time / 1e9
         columns = [column[name] for name in message.name]
         if not joint_sets or joint_sets[-1][1] != tuple(message.name):
             joint_sets.append((k, tuple(message.name)))
