@@ -14,6 +14,7 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
+from threadpoolctl import ThreadpoolController
 
 from drake_inhand import contact_detection as cd
 from drake_inhand import ekf
@@ -132,6 +133,9 @@ class InHandFilter:
             rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
             f_min=config.f_min)
         self._gates: dict[int, float] = {}
+        # BLAS threads slow the filter's small products down, up to 40x with 81 states on
+        # two cores (threads woken for microseconds of work); its steps run on one thread.
+        self._blas = ThreadpoolController()
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -169,6 +173,10 @@ class InHandFilter:
     def step(self, state: FilterState, t: float, q, v, tau) -> None:
         """One filter step on the sample (q, v, tau) stamped t (s); a sample with the stamp
         of the last one is that sample again and is skipped, one from before it rejected."""
+        with self._blas.limit(limits=1, user_api="blas"):
+            self._step(state, t, q, v, tau)
+
+    def _step(self, state: FilterState, t: float, q, v, tau) -> None:
         last = state.t_last_sample
         if last is not None and t <= last:
             state.rejected_samples += int(t < last or not np.isfinite(t))

@@ -3,18 +3,18 @@ every kind of bad input with its message."""
 
 import numpy as np
 import pytest
-from log_writers import (
-    joint_state_messages,
-    write_allegro_lcm_log,
-    write_ros1_bag,
-    write_ros2_bag,
-)
 
 from drake_inhand.logs.joint_log import monotonic_samples
 from drake_inhand.logs.joint_map import JointMap, load_joint_map, map_to_model
 from drake_inhand.logs.lcm_log import load_allegro_lcm_log
 from drake_inhand.logs.open_log import log_kind, open_log
 from drake_inhand.logs.rosbag import load_joint_state_bag
+from drake_inhand.logs.writers import (
+    joint_state_messages,
+    write_allegro_lcm_log,
+    write_ros1_bag,
+    write_ros2_bag,
+)
 
 PUBLIC_BAG = "../shared/data/public/more-dmps_C-Shape-1_joints.bag"
 NAMES = [f"joint_{i}.0" for i in range(16)]

@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from log_writers import joint_state_messages, write_allegro_lcm_log, write_ros1_bag
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
@@ -15,6 +14,7 @@ from drake_inhand.cli import main
 from drake_inhand.logs.joint_log import from_native
 from drake_inhand.logs.native import save_native_log
 from drake_inhand.logs.rosbag import load_joint_state_bag
+from drake_inhand.logs.writers import joint_state_messages, write_allegro_lcm_log, write_ros1_bag
 from drake_inhand.replay import prepare_log, run_replay
 from drake_inhand.replay_source import LogReplaySource
 from drake_inhand.scenario import load_scenario

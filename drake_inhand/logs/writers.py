@@ -1,5 +1,9 @@
-"""Writes test logs with the third-party writers themselves: rosbags' ROS 1 and ROS 2
-writers and lcm's EventLog, from arrays, with hooks to spoil single messages."""
+"""Writes joint logs in third-party formats with those formats' own writers: rosbags' ROS 1
+and ROS 2 writers and lcm's EventLog.
+
+Messages are dicts (``joint_state_messages``), so that a caller (a test) can spoil single
+ones. Used to convert native logs and by the tests and the replay benchmark.
+"""
 
 from __future__ import annotations
 
