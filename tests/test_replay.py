@@ -183,6 +183,26 @@ def test_replay_command_on_ros_and_lcm_logs(recorded, tmp_path, capsys):
         assert "no truth in the log" in capsys.readouterr().out
 
 
+def test_replay_command_writes_a_meshcat_recording(recorded, tmp_path, capsys):
+    _, _, path = recorded
+    html = tmp_path / "replay.html"
+    assert main(["replay", str(path), "--quiet", "--html", str(html)]) == 0
+    assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
+    assert f"recording: {html}" in capsys.readouterr().out
+
+
+def test_replay_view_draws_the_logged_hand_and_the_estimated_object(recorded, tmp_path):
+    from drake_inhand.visualize import start_meshcat
+
+    scenario, result, _ = recorded
+    meshcat = start_meshcat()
+    assert meshcat.web_url().startswith("http://127.0.0.1:")
+    log = from_native(result.log, "native")
+    run_replay(SCENARIO, copy.deepcopy(scenario), prepare_log(log, log.joint_names),
+               meshcat=meshcat, html=tmp_path / "r.html", progress=False)
+    assert meshcat.HasPath("/drake/scene/hand") and meshcat.HasPath("/drake/scene/object/brush")
+
+
 def test_replay_command_errors_are_clear(recorded, tmp_path, capsys):
     _, _, path = recorded
     assert main(["replay", str(path), "--topic", "/x"]) == 2
