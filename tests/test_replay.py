@@ -14,7 +14,12 @@ from drake_inhand.cli import main
 from drake_inhand.logs.joint_log import from_native
 from drake_inhand.logs.native import save_native_log
 from drake_inhand.logs.rosbag import load_joint_state_bag
-from drake_inhand.logs.writers import joint_state_messages, write_allegro_lcm_log, write_ros1_bag
+from drake_inhand.logs.writers import (
+    joint_state_messages,
+    write_allegro_lcm_log,
+    write_ros1_bag,
+    write_ros2_bag,
+)
 from drake_inhand.replay import prepare_log, run_replay
 from drake_inhand.replay_source import LogReplaySource
 from drake_inhand.scenario import load_scenario
@@ -171,11 +176,13 @@ def test_replay_command_on_ros_and_lcm_logs(recorded, tmp_path, capsys):
     log = result.log
     bag = write_ros1_bag(tmp_path / "run.bag", joint_state_messages(
         log.t, log.joint_names, log.q, log.v, log.tau), topic="/allegro/joint_states")
+    ros2 = write_ros2_bag(tmp_path / "run_ros2", joint_state_messages(
+        log.t, log.joint_names, log.q, log.v, log.tau))
     lcm = write_allegro_lcm_log(tmp_path / "run.lcm", log.t, log.q, log.v, log.tau,
                                 channel="ALLEGRO_STATUS_RIGHT")
-    for path, option in ((bag, ["--topic", "/allegro/joint_states"]),
+    for path, option in ((bag, ["--topic", "/allegro/joint_states"]), (ros2, []),
                          (lcm, ["--channel", "ALLEGRO_STATUS_RIGHT"])):
-        tum = tmp_path / f"{path.stem}_{path.suffix[1:]}.tum"
+        tum = tmp_path / f"{path.stem}_{path.suffix[1:] or 'dir'}.tum"
         code = main(["replay", str(path), "--scenario", SCENARIO, *option, "--quiet",
                      "--tum", str(tum)])
         assert code == 0, capsys.readouterr().err
