@@ -3,6 +3,7 @@ every kind of bad input with its message."""
 
 import numpy as np
 import pytest
+from public_data import public_file
 
 from drake_inhand.logs.joint_log import monotonic_samples
 from drake_inhand.logs.joint_map import JointMap, load_joint_map, map_to_model
@@ -16,7 +17,7 @@ from drake_inhand.logs.writers import (
     write_ros2_bag,
 )
 
-PUBLIC_BAG = "../shared/data/public/more-dmps_C-Shape-1_joints.bag"
+PUBLIC_BAG = "more-dmps_C-Shape-1_joints.bag"
 NAMES = [f"joint_{i}.0" for i in range(16)]
 
 
@@ -246,7 +247,7 @@ def test_zero_header_stamps_fall_back_to_record_times(tmp_path, arrays):
 
 def test_the_public_real_bag_reads_and_says_what_it_lacks():
     """A real recording by others: 150 JointStates of a 7-joint arm, positions only."""
-    log = load_joint_state_bag(PUBLIC_BAG)
+    log = load_joint_state_bag(public_file(PUBLIC_BAG))
     assert log.num_samples == 150
     assert log.joint_names == [f"joint_{i}" for i in range(1, 8)]
     assert log.v is None and log.tau is None

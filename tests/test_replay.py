@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from public_data import public_file
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
@@ -25,7 +26,7 @@ from drake_inhand.replay_source import LogReplaySource
 from drake_inhand.scenario import load_scenario
 from drake_inhand.simulate import run_simulation
 
-PUBLIC_BAG = "../shared/data/public/more-dmps_C-Shape-1_joints.bag"
+PUBLIC_BAG = "more-dmps_C-Shape-1_joints.bag"
 SCENARIO = "fingertip_grasp"
 
 
@@ -224,7 +225,8 @@ def test_replay_command_errors_are_clear(recorded, tmp_path, capsys):
 def test_the_public_real_bag_says_everything_it_lacks(capsys):
     """Positions of a 7-joint arm only, zero header stamps: the replay refuses with one
     message that says all of it, instead of crashing or estimating from nothing."""
-    assert main(["replay", PUBLIC_BAG, "--scenario", "power_grasp", "--quiet"]) == 2
+    bag = public_file(PUBLIC_BAG)
+    assert main(["replay", str(bag), "--scenario", "power_grasp", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "the log's joints do not cover the model's: missing joint_0.0" in err
     assert "Model joints: joint_0.0, joint_1.0" in err
