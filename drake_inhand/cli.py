@@ -10,6 +10,7 @@ from pathlib import Path
 
 def _simulate(args) -> int:
     from drake_inhand.logs.native import save_native_log
+    from drake_inhand.plots import plot_run
     from drake_inhand.scenario import load_scenario, resolve_scenario_path
     from drake_inhand.simulate import run_simulation
     from drake_inhand.visualize import start_meshcat
@@ -21,6 +22,9 @@ def _simulate(args) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if args.no_estimator:
         scenario.estimator.enabled = False
+        if args.plot:
+            raise ValueError("--plot draws the estimate: it needs the estimator "
+                             "(leave out --no-estimator)")
     if args.estimator_period is not None:
         scenario.estimator.period = args.estimator_period
         scenario.estimator.validate(where)
@@ -43,6 +47,13 @@ def _simulate(args) -> int:
         print(f"  log: {args.log}")
     if result.html_path:
         print(f"  recording: {result.html_path}")
+    if args.plot:
+        estimate, log = result.estimate, result.log
+        path = plot_run(args.plot, estimate.t, estimate.X_PO, estimate.P_pose,
+                        estimate.diagnostics["num_contacts"], estimate.forces,
+                        log.contact_link_names, truth_t=log.t, X_PO_true=log.X_PO_true,
+                        title=f"{name}, seed {args.seed}: estimate (solid) and truth (dashed)")
+        print(f"  plot: {path}")
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2) + "\n")
@@ -57,6 +68,7 @@ def _replay(args) -> int:
     from drake_inhand.logs.open_log import open_log
     from drake_inhand.logs.trajectory_files import write_csv, write_tum
     from drake_inhand.model_plant import EstimatorModel
+    from drake_inhand.plots import plot_run
     from drake_inhand.replay import prepare_log, run_replay
     from drake_inhand.scenario import load_scenario, resolve_scenario_path
     from drake_inhand.visualize import start_meshcat
@@ -106,6 +118,16 @@ def _replay(args) -> int:
         print(f"  CSV: {path}")
     if result.html_path:
         print(f"  recording: {result.html_path}")
+    if args.plot:
+        log = prepared.log
+        truth = log.X_PO_true is not None
+        path = plot_run(args.plot, result.log_times, estimate.X_PO, estimate.P_pose,
+                        estimate.diagnostics["num_contacts"], estimate.forces,
+                        result.link_names, truth_t=log.t if truth else None,
+                        X_PO_true=log.X_PO_true,
+                        title=f"replay of {args.log.name}: estimate"
+                              + (" (solid) and truth (dashed)" if truth else ""))
+        print(f"  plot: {path}")
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2) + "\n")
@@ -141,6 +163,7 @@ def make_parser() -> argparse.ArgumentParser:
                      help="serve a live Meshcat view on 127.0.0.1 and run at real-time rate")
     sim.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
     sim.add_argument("--log", type=Path, help="write the native .npz log")
+    sim.add_argument("--plot", type=Path, help="write the paper-style figure (PNG)")
     sim.add_argument("--summary", type=Path, help="write a JSON summary")
     sim.add_argument("--no-estimator", action="store_true", help="simulate without the estimator")
     sim.add_argument("--estimator-period", type=float, default=None,
@@ -167,6 +190,7 @@ def make_parser() -> argparse.ArgumentParser:
     replay.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
     replay.add_argument("--tum", type=Path, help="write the estimated X_PO in TUM format")
     replay.add_argument("--csv", type=Path, help="write time, pose, sigma and contact forces")
+    replay.add_argument("--plot", type=Path, help="write the paper-style figure (PNG)")
     replay.add_argument("--summary", type=Path, help="write a JSON summary")
     replay.add_argument("--quiet", action="store_true", help="no progress bar")
     replay.set_defaults(run=_replay)

@@ -21,6 +21,7 @@ class ContactEstimate:
 
     link: str
     p_PC: np.ndarray  # (3,) contact point on the object
+    p_PCf: np.ndarray  # (3,) contact point on the finger, at the measured joint angles
     n_P: np.ndarray  # (3,) outward object normal
     force: float  # N
     force_sigma: float  # N, 1σ
@@ -119,6 +120,11 @@ class InHandPoseEstimator(LeafSystem):
                                      self._calc_diagnostics_vector)
 
     @property
+    def model(self) -> EstimatorModel:
+        """The estimator's own model of hand and object."""
+        return self._filter.model
+
+    @property
     def link_names(self) -> list[str]:
         return list(self._link_names)
 
@@ -179,7 +185,8 @@ class InHandPoseEstimator(LeafSystem):
         for i, contact in enumerate(state.contacts):
             estimates.append(ContactEstimate(
                 link=self._link_names[contact.link],
-                p_PC=state.R_PO @ contact.p_OCo + state.p_PO, n_P=state.R_PO @ contact.n_O,
+                p_PC=state.R_PO @ contact.p_OCo + state.p_PO, p_PCf=contact.p_PCf.copy(),
+                n_P=state.R_PO @ contact.n_O,
                 force=contact.force, force_sigma=self._force_sigma(state, i)))
         output.set_value(estimates)
 

@@ -43,6 +43,8 @@ class Contact:
     friction: np.ndarray = dc.field(default_factory=lambda: np.zeros(2))
     # Since when (s) the torques have stopped supporting this contact; None while they do.
     unsupported_since: float | None = None
+    # The finger point in P at the last step's measured joint angles (for display).
+    p_PCf: np.ndarray = dc.field(default_factory=lambda: np.full(3, np.nan))
 
 
 @dc.dataclass(frozen=True)
@@ -202,6 +204,8 @@ class InHandFilter:
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
         contacts = self.drop_contacts(state, t, contacts, tau_ext)
+        for contact, kin in zip(state.contacts, contacts, strict=True):
+            contact.p_PCf = kin.p_PCf
         state.kinematics_prev = (
             tuple(c.link for c in state.contacts), gm.finger_points(contacts),
             gm.stacked_jacobian(contacts, self.model.num_joints))
@@ -464,7 +468,8 @@ class InHandFilter:
             n_O = state.R_PO.T @ candidate.n_P
             state.contacts.append(Contact(
                 link=candidate.link, p_OCo=state.R_PO.T @ (candidate.p_PCo - state.p_PO),
-                n_O=n_O, T_O=gm.tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force))
+                n_O=n_O, T_O=gm.tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force,
+                p_PCf=candidate.p_PCf))
             state.P, state.Q_c = ekf.augment(
                 state.P, state.Q_c,
                 np.diag([config.initial_sigma_contact_position**2] * 2

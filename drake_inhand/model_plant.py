@@ -119,6 +119,12 @@ class EstimatorModel:
     def num_joints(self) -> int:
         return len(self.joint_names)
 
+    def object_shapes(self) -> list[tuple[object, RigidTransform]]:
+        """The object's collision shapes with their poses X_OG in the object frame O."""
+        inspector = self._scene_graph.model_inspector()
+        return [(inspector.GetShape(g), self._X_BG[g])
+                for g in sorted(self._object_geometries, key=lambda g: g.get_value())]
+
     def link_frame(self, link: int):
         return self._link_frames[link]
 

@@ -107,10 +107,13 @@ def build_replay(scenario: Scenario, prepared: PreparedLog, meshcat=None) -> Rep
         log.torque_kind, sigma_v=sigma_v)
     visualizer = None
     if meshcat is not None:
+        from drake_inhand.estimate_visualizer import add_estimate_visualizer
         from drake_inhand.replay_view import add_replay_view
 
-        visualizer = add_replay_view(builder, scenario, source.GetOutputPort("q"),
-                                     estimator.GetOutputPort("X_PO_matrix"), meshcat)
+        truth = source.GetOutputPort("X_PO_true") if source.HasOutputPort("X_PO_true") else None
+        visualizer = add_replay_view(builder, scenario, source.GetOutputPort("q"), truth,
+                                     meshcat)
+        add_estimate_visualizer(builder, estimator, scenario, meshcat, truth)
     diagram = builder.Build()
     diagram.set_name("drake_inhand_replay")
     return ReplayDiagram(diagram, source, estimator, loggers, visualizer)

@@ -1,12 +1,13 @@
-"""What a replay shows in Meshcat: the hand at the logged joint angles and the object at the
-estimated pose, through a plant that only poses geometry (no dynamics)."""
+"""What a replay shows in Meshcat under ``/drake/scene``: the hand at the logged joint angles
+and, when the log has truth, the true object, through a plant that only poses geometry (no
+dynamics). The estimate is drawn by the EstimateVisualizer."""
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform
-from pydrake.multibody.parsing import Parser, ProcessModelDirectives
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
@@ -17,8 +18,8 @@ from drake_inhand.simulation import HAND, OBJECT, hand_directives, hand_joints
 
 
 class ViewPositions(LeafSystem):
-    """Hand joint angles q (model joint order) and X_PO (16, row-major 4x4) -> the view
-    plant's generalized positions, with the object at X_WO = X_WP X_PO."""
+    """Hand joint angles q (model joint order), and the object's X_PO (16, row-major 4x4)
+    when the plant has one -> the view plant's generalized positions (X_WO = X_WP X_PO)."""
 
     def __init__(self, plant: MultibodyPlant, object_body, X_WP: RigidTransform):
         super().__init__()
@@ -28,20 +29,23 @@ class ViewPositions(LeafSystem):
         self._q_indices = np.array([joint.position_start()
                                     for joint in hand_joints(plant, hand)])
         self._q_port = self.DeclareVectorInputPort("q", len(self._q_indices))
-        self._X_PO_port = self.DeclareVectorInputPort("X_PO_matrix", 16)
+        self._X_PO_port = (self.DeclareVectorInputPort("X_PO_matrix", 16)
+                           if object_body is not None else None)
         self.DeclareVectorOutputPort("positions", plant.num_positions(), self._calc)
 
     def _calc(self, context, output):
         positions = self._plant.GetPositions(self._context).copy()
         positions[self._q_indices] = self._q_port.Eval(context)
         self._plant.SetPositions(self._context, positions)
-        X_PO = RigidTransform(np.reshape(self._X_PO_port.Eval(context), (4, 4)))
-        self._plant.SetFreeBodyPose(self._context, self._object_body, self._X_WP @ X_PO)
+        if self._X_PO_port is not None:
+            X_PO = RigidTransform(np.reshape(self._X_PO_port.Eval(context), (4, 4)))
+            self._plant.SetFreeBodyPose(self._context, self._object_body, self._X_WP @ X_PO)
         output.SetFromVector(self._plant.GetPositions(self._context))
 
 
-def add_replay_view(builder, scenario: Scenario, q_port, X_PO_port, meshcat):
-    """Hand and estimated object in Meshcat; returns the MeshcatVisualizer."""
+def add_replay_view(builder, scenario: Scenario, q_port, X_PO_true_port, meshcat):
+    """The logged hand, and the true object if ``X_PO_true_port`` is given, in Meshcat;
+    returns the MeshcatVisualizer."""
     from drake_inhand.visualize import add_meshcat_visualizer
 
     scene_graph = builder.AddNamedSystem("view_scene_graph", SceneGraph())
@@ -50,15 +54,20 @@ def add_replay_view(builder, scenario: Scenario, q_port, X_PO_port, meshcat):
     parser = Parser(plant)
     models.configure_parser(parser)
     X_WP = scenario.hand.X_WP.GetDeterministicValue()
-    ProcessModelDirectives(
-        hand_directives(scenario, X_WP, X_WP @ scenario.object.X_PO.GetDeterministicValue()),
-        parser)
+    directives = hand_directives(scenario, X_WP,
+                                 X_WP @ scenario.object.X_PO.GetDeterministicValue())
+    if X_PO_true_port is None:  # no truth: the hand and its weld only
+        directives = ModelDirectives(directives=[
+            d for d in directives.directives if d.add_model is None or d.add_model.name != OBJECT])
+    ProcessModelDirectives(directives, parser)
     plant.Finalize()
-    object_body = plant.GetBodyByName(scenario.object.body, plant.GetModelInstanceByName(OBJECT))
+    object_body = (plant.GetBodyByName(scenario.object.body, plant.GetModelInstanceByName(OBJECT))
+                   if X_PO_true_port is not None else None)
     positions = builder.AddNamedSystem("view_positions", ViewPositions(plant, object_body, X_WP))
     to_pose = builder.AddNamedSystem("view_poses", MultibodyPositionToGeometryPose(plant))
     builder.Connect(q_port, positions.GetInputPort("q"))
-    builder.Connect(X_PO_port, positions.GetInputPort("X_PO_matrix"))
+    if X_PO_true_port is not None:
+        builder.Connect(X_PO_true_port, positions.GetInputPort("X_PO_matrix"))
     builder.Connect(positions.get_output_port(), to_pose.get_input_port())
     builder.Connect(to_pose.get_output_port(),
                     scene_graph.get_source_pose_port(plant.get_source_id()))

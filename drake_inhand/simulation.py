@@ -251,6 +251,11 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
         from drake_inhand.visualize import add_meshcat_visualizer
 
         visualizer = add_meshcat_visualizer(builder, scene_graph, meshcat)
+        if estimator is not None:
+            from drake_inhand.estimate_visualizer import add_estimate_visualizer
+
+            add_estimate_visualizer(builder, estimator, scenario, meshcat,
+                                    truth.GetOutputPort("X_PO_flat"))
     diagram = builder.Build()
     diagram.set_name("drake_inhand_simulation")
     return SimulationDiagram(

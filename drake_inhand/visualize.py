@@ -13,6 +13,8 @@ from pydrake.geometry import (
     Role,
 )
 
+CAMERA_ZOOM = 2.2
+
 
 def start_meshcat() -> Meshcat:
     """A Meshcat server bound to 127.0.0.1 only (Drake's default '*' listens everywhere)."""
@@ -39,5 +41,10 @@ def frame_camera(meshcat: Meshcat, X_WP, p_PC=(0.32, 0.12, 0.16), p_PT=(0.04, 0.
     """Looks at the grasp: camera at p_PC, target p_PT, both in the palm frame P (m)."""
     meshcat.SetProperty("/Grid", "visible", False)
     meshcat.SetProperty("/Axes", "visible", False)
+    # One plain colour: the default gradient turns into a slanted horizon with a tilted camera.
+    for name in ("top_color", "bottom_color"):
+        meshcat.SetProperty("/Background", name, [0.95, 0.95, 0.97])
     p_WC = X_WP @ np.asarray(p_PC, dtype=float)
     meshcat.SetCameraPose(p_WC, X_WP @ np.asarray(p_PT, dtype=float))
+    # A narrower view than Meshcat's 75° fills the page with the hand.
+    meshcat.SetProperty("/Cameras/default/rotated/<object>", "zoom", CAMERA_ZOOM)

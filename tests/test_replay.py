@@ -152,9 +152,11 @@ def read_tum(path):
 def test_replay_command_on_native_log_writes_tum_csv_and_summary(recorded, tmp_path, capsys):
     scenario, result, path = recorded
     tum, table, summary = tmp_path / "est.tum", tmp_path / "est.csv", tmp_path / "s.json"
+    plot = tmp_path / "est.png"
     code = main(["replay", str(path), "--period", "0.01", "--quiet", "--tum", str(tum),
-                 "--csv", str(table), "--summary", str(summary)])
+                 "--csv", str(table), "--summary", str(summary), "--plot", str(plot)])
     assert code == 0, capsys.readouterr().err
+    assert f"plot: {plot}" in capsys.readouterr().out and plot.read_bytes()[:4] == b"\x89PNG"
     trajectory = read_tum(tum)
     np.testing.assert_allclose(trajectory.timestamps, result.estimate.t, atol=1e-9)
     np.testing.assert_allclose(trajectory.positions_xyz, result.estimate.X_PO[:, :3, 3],

@@ -226,6 +226,18 @@ def test_simulate_command_writes_the_log_and_summary_of_the_run(tmp_path, capsys
     assert summary["object_held"] is False
 
 
+def test_simulate_command_writes_recording_and_plot_and_prints_their_paths(tmp_path, capsys):
+    html, plot = tmp_path / "run.html", tmp_path / "plots" / "run.png"
+    code = cli.main(["simulate", "fingertip_grasp", "--duration", "0.3", "--quiet",
+                     "--html", str(html), "--plot", str(plot)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"recording: {html}" in out and f"plot: {plot}" in out
+    assert html.stat().st_size > 100_000 and plot.read_bytes()[:4] == b"\x89PNG"
+    assert cli.main(["simulate", "fingertip_grasp", "--no-estimator", "--plot", str(plot)]) == 2
+    assert "--plot draws the estimate: it needs the estimator" in capsys.readouterr().err
+
+
 def test_unknown_scenario_exits_2_and_lists_the_scenarios(capsys):
     code = cli.main(["simulate", "no_such_grasp", "--duration", "0.1", "--quiet"])
     assert code == 2
