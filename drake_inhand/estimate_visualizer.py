@@ -6,9 +6,9 @@ Meshcat controls):
 - ``object``: the estimated object, translucent blue (the simulator's scene, or a log's
   truth, draws the true object opaque under ``/drake/scene``);
 - ``contacts/<link>``: per link, the contact point on the object (blue), the finger point
-  (orange) and an arrow along the object's normal, 1 cm per newton, for the force the object
-  puts on the finger; hidden while the link has no contact;
-- ``uncertainty``: the 3σ ellipsoid of the object's position.
+  (orange) and a green arrow along the object's normal, 4 mm per newton, for the force the
+  object puts on the finger; hidden while the link has no contact;
+- ``uncertainty``: the 3σ ellipsoid of the object's position (translucent violet).
 
 Sliders show the time, the number of contacts and, with truth, the current errors (live
 only; a recording has its own timeline). Frames: P palm, W world (``X_WP`` places the palm).
@@ -28,11 +28,11 @@ ROOT = "estimate"
 OBJECT_COLOUR = Rgba(0.15, 0.45, 0.95, 0.45)
 OBJECT_POINT_COLOUR = Rgba(0.15, 0.45, 0.95, 1.0)
 FINGER_POINT_COLOUR = Rgba(1.0, 0.55, 0.0, 1.0)
-FORCE_COLOUR = Rgba(0.9, 0.1, 0.1, 1.0)
-ELLIPSOID_COLOUR = Rgba(0.2, 0.8, 0.3, 0.25)
+FORCE_COLOUR = Rgba(0.1, 0.75, 0.2, 1.0)
+ELLIPSOID_COLOUR = Rgba(0.75, 0.2, 0.85, 0.3)
 # Arrow length per newton of force (m/N), and the longest arrow drawn (m).
-FORCE_SCALE = 0.01
-MAX_ARROW = 0.08
+FORCE_SCALE = 0.004
+MAX_ARROW = 0.06
 SIGMAS = 3.0
 SLIDERS = ("time [s]", "contacts", "position error [mm]", "orientation error [deg]")
 

@@ -51,3 +51,18 @@ def test_plot_is_written_with_and_without_truth(tmp_path):
                         forces, ["a", "b", "c"], truth_t=t, X_PO_true=truth, title="test")
         data = path.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 30_000
+
+
+def test_the_view_is_only_in_the_diagram_when_asked_for():
+    """Visualisation off costs nothing: no visualizer system, nothing evaluates the view."""
+    from drake_inhand.scenario import load_scenario
+    from drake_inhand.simulation import build_simulation
+    from drake_inhand.visualize import start_meshcat
+
+    _, scenario = load_scenario("fingertip_grasp")
+
+    def names(sim):
+        return {system.get_name() for system in sim.diagram.GetSystems()}
+
+    assert "estimate_visualizer" not in names(build_simulation(scenario))
+    assert "estimate_visualizer" in names(build_simulation(scenario, meshcat=start_meshcat()))
