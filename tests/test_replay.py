@@ -211,6 +211,13 @@ def test_replay_view_draws_the_logged_hand_and_the_estimated_object(recorded, tm
     run_replay(SCENARIO, copy.deepcopy(scenario), prepare_log(log, log.joint_names),
                meshcat=meshcat, html=tmp_path / "r.html", progress=False)
     assert meshcat.HasPath("/drake/scene/hand") and meshcat.HasPath("/drake/scene/object/brush")
+    assert meshcat.HasPath("/drake/estimate/object") and meshcat.HasPath("/drake/estimate/contacts")
+    # Without truth in the log, only the estimate shows an object.
+    bare = start_meshcat()
+    no_truth = dc.replace(log, X_PO_true=None, in_contact=None)
+    run_replay(SCENARIO, copy.deepcopy(scenario), prepare_log(no_truth, log.joint_names),
+               meshcat=bare, progress=False)
+    assert not bare.HasPath("/drake/scene/object") and bare.HasPath("/drake/estimate/object")
 
 
 def test_replay_command_errors_are_clear(recorded, tmp_path, capsys):
