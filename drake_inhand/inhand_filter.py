@@ -85,11 +85,12 @@ class FilterState:
 
     def __deepcopy__(self, memo) -> FilterState:
         # Drake clones the abstract state at every update; copy.deepcopy of this tree costs
-        # ~0.35 ms. Arrays the filter replaces (never writes into) are shared; P and Q_c,
-        # which handle_slip writes into, and the mutable containers are copied.
-        clone = dc.replace(self, P=self.P.copy(), Q_c=self.Q_c.copy(),
-                           contacts=[dc.replace(c) for c in self.contacts],
-                           recent_events=list(self.recent_events))
+        # ~0.35 ms, dc.replace ~30 µs. Arrays the filter replaces (never writes into) are
+        # shared; P and Q_c, which handle_slip writes into, and the containers are copied.
+        clone = _shallow_copy(self)
+        clone.P, clone.Q_c = self.P.copy(), self.Q_c.copy()
+        clone.contacts = [_shallow_copy(c) for c in self.contacts]
+        clone.recent_events = list(self.recent_events)
         memo[id(self)] = clone
         return clone
 
@@ -105,6 +106,12 @@ class FilterState:
     @property
     def X_PO(self) -> RigidTransform:
         return RigidTransform(RotationMatrix(self.R_PO), self.p_PO)
+
+
+def _shallow_copy(value):
+    clone = object.__new__(type(value))
+    clone.__dict__.update(value.__dict__)
+    return clone
 
 
 def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorConfig):
@@ -137,7 +144,9 @@ class InHandFilter:
         self._gates: dict[int, float] = {}
         # BLAS threads slow the filter's small products down, up to 40x with 81 states on
         # two cores (threads woken for microseconds of work); its steps run on one thread.
-        self._blas = ThreadpoolController()
+        # (The libraries' own setters: threadpoolctl's limit() context costs 14 µs a step.)
+        self._blas = [lib for lib in ThreadpoolController().lib_controllers
+                      if lib.user_api == "blas"]
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -175,8 +184,14 @@ class InHandFilter:
     def step(self, state: FilterState, t: float, q, v, tau) -> None:
         """One filter step on the sample (q, v, tau) stamped t (s); a sample with the stamp
         of the last one is that sample again and is skipped, one from before it rejected."""
-        with self._blas.limit(limits=1, user_api="blas"):
+        threads = [lib.get_num_threads() for lib in self._blas]
+        for lib in self._blas:
+            lib.set_num_threads(1)
+        try:
             self._step(state, t, q, v, tau)
+        finally:
+            for lib, count in zip(self._blas, threads, strict=True):
+                lib.set_num_threads(count)
 
     def _step(self, state: FilterState, t: float, q, v, tau) -> None:
         last = state.t_last_sample

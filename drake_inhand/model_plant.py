@@ -150,8 +150,10 @@ class EstimatorModel:
         jacobian = np.empty((3 * len(links), self.num_joints))
         for k, (link, p) in enumerate(zip(links, p_LC, strict=True)):
             frame = self._link_frames[link]
-            positions[k] = self._plant.CalcPointsPositions(
-                self._plant_context, frame, p, world).ravel()
+            # The body pose is cached in the context; X·p in numpy is cheaper than
+            # CalcPointsPositions through its wrapper.
+            positions[k] = _apply(self._plant.EvalBodyPoseInWorld(
+                self._plant_context, self._link_bodies[link]), p)
             J = self._plant.CalcJacobianTranslationalVelocity(
                 self._plant_context, JacobianWrtVariable.kV, frame, p, world, world)
             jacobian[3 * k: 3 * k + 3] = J[:, self._v_indices]

@@ -11,6 +11,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
+_I3 = np.eye(3)  # read-only use: the hot paths below would allocate it at every call
+_I3.setflags(write=False)
+
 
 def skew(w: np.ndarray) -> np.ndarray:
     """(3, 3) matrix [w]× with [w]× v = w × v."""
@@ -22,8 +25,8 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     angle = float(np.linalg.norm(w))
     K = skew(w)
     if angle < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return (np.eye(3) + np.sin(angle) / angle * K
+        return _I3 + K + 0.5 * K @ K
+    return (_I3 + np.sin(angle) / angle * K
             + (1.0 - np.cos(angle)) / angle**2 * K @ K)
 
 
@@ -77,7 +80,7 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def renormalize(R: np.ndarray) -> np.ndarray:
     """Removes the round-off of a product of rotations: one step of the polar iteration
     R (3I − RᵀR) / 2, exact to second order in the drift and far cheaper than an SVD."""
-    return R @ (3.0 * np.eye(3) - R.T @ R) / 2.0
+    return R @ (3.0 * _I3 - R.T @ R) / 2.0
 
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:
