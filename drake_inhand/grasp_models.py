@@ -278,17 +278,22 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     """
     R_PO = np.asarray(R_PO)
     n = len(contacts)
-    H = np.zeros((3 * n, state_dim(n, force_dim)))
+    H = np.zeros((n, 3, state_dim(n, force_dim)))
+    if n == 0:
+        return H.reshape(0, H.shape[2])
+    s_P = np.array([c.p_OCo for c in contacts]) @ R_PO.T  # (n, 3): R s_i
+    x, y, z = s_P.T
+    H[:, [0, 1, 2], [0, 1, 2]] = 1.0
+    # −[R s]× in the rotation columns 3..5.
+    H[:, 0, 4], H[:, 0, 5] = z, -y
+    H[:, 1, 3], H[:, 1, 5] = -z, x
+    H[:, 2, 3], H[:, 2, 4] = y, -x
     block = contact_block_dim(force_dim)
-    for i, contact in enumerate(contacts):
-        rows = slice(3 * i, 3 * i + 3)
-        x, y, z = R_PO @ contact.p_OCo
-        H[rows, 0:6] = ((1.0, 0.0, 0.0, 0.0, z, -y),  # [I, −[R s]×]
-                        (0.0, 1.0, 0.0, -z, 0.0, x),
-                        (0.0, 0.0, 1.0, y, -x, 0.0))
+    tangents = np.einsum("ij,kjl->kil", R_PO, np.array([c.T_O for c in contacts]))
+    for i in range(n):
         start = POSE_DIM + block * i
-        H[rows, start:start + SURFACE_DIM] = R_PO @ contact.T_O
-    return H
+        H[i, :, start:start + SURFACE_DIM] = tangents[i]
+    return H.reshape(3 * n, -1)
 
 
 # ---------------------------------------------------------------------------------------------
