@@ -18,6 +18,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_inhand.sensor_faults import SensorFaults, apply_faults, fault_draws, is_dropped
+
 TORQUE_KINDS = ("actuator", "external")
 """Allowed values of :attr:`JointSensorConfig.torque_kind`."""
 
@@ -59,6 +61,9 @@ class JointSensorConfig:
     # contacts, as a DLR joint torque sensor reports after model compensation.
     torque_kind: str = "actuator"
 
+    # Injected faults (bias, drops, gap, spikes, stuck joint, more noise); none by default.
+    faults: SensorFaults = dc.field(default_factory=SensorFaults)
+
     def validate(self, num_joints, where):
         """Raise ``ValueError`` if the configuration is unusable for ``num_joints`` joints.
 
@@ -95,6 +100,7 @@ class JointSensorConfig:
                 f"{where}: sensor field 'torque_kind' is {self.torque_kind!r}; expected one "
                 f"of {', '.join(repr(kind) for kind in TORQUE_KINDS)}"
             )
+        self.faults.validate(num_joints, where)
 
 def _is_finite_number(value):
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -266,9 +272,9 @@ class JointSensorModel(LeafSystem):
                                self._sample_time_state]
 
         # Events.
-        # Samples are counted, not derived from the event time: with Drake's sampled output
-        # ports the plant's step to x_k is applied before the discrete update at t_(k-1), so
-        # the update at t_(k-1) holds x_k. Sample k (noise draw k, time k/rate) is x_k.
+        # With Drake's sampled output ports the plant's step to x_k is applied before the
+        # discrete update at t_(k-1), so the update at t_(k-1) reads x_k: it takes sample k
+        # (noise draw k, stamped k/rate), shown from t_k on.
         self.DeclareInitializationDiscreteUpdateEvent(self._take_first_sample)
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=1.0 / config.rate_hz, offset_sec=0.0, update=self._take_next_sample
@@ -333,8 +339,13 @@ class JointSensorModel(LeafSystem):
                 discrete_state.get_vector(newest).value())
 
     def _take_next_sample(self, context, discrete_state):
-        held_time = context.get_discrete_state(self._sample_time_state).GetAtIndex(0)
-        index = 0 if np.isnan(held_time) else sample_index_at(held_time, self._config.rate_hz) + 1
+        # The update at t_j takes sample j + 1 (see the events above); from the tick, not
+        # from the held sample, which a dropped sample leaves behind.
+        index = sample_index_at(context.get_time(), self._config.rate_hz) + 1
+        faults = self._config.faults
+        if is_dropped(faults, fault_draws(self._seed, index, self._num_joints),
+                      index / self._config.rate_hz):
+            return  # never delivered: the last sample stays on show
         for newest, previous in zip(self._newest_states, self._previous_states, strict=True):
             discrete_state.get_mutable_vector(previous).SetFromVector(
                 context.get_discrete_state(newest).value())
@@ -344,21 +355,24 @@ class JointSensorModel(LeafSystem):
         config = self._config
         time = index / config.rate_hz
         draws = standard_normal_draws(self._seed, index, self._num_joints)
+        scale = config.faults.noise_scale
         q = corrupt(
             self._q_true_port.Eval(context),
             self._bias_q,
-            config.sigma_q,
+            scale * config.sigma_q,
             config.quantum_q,
             draws[0],
         )
-        v = corrupt(self._v_true_port.Eval(context), 0.0, config.sigma_v, 0.0, draws[1])
+        v = corrupt(self._v_true_port.Eval(context), 0.0, scale * config.sigma_v, 0.0, draws[1])
         tau = corrupt(
             self._tau_true_port.Eval(context),
             self._bias_tau,
-            config.sigma_tau,
+            scale * config.sigma_tau,
             config.quantum_tau,
             draws[2],
         )
+        q, tau = apply_faults(config.faults, fault_draws(self._seed, index, self._num_joints),
+                              time, q, tau, context.get_discrete_state(self._q_state).value())
         discrete_state.get_mutable_vector(self._q_state).SetFromVector(q)
         discrete_state.get_mutable_vector(self._v_state).SetFromVector(v)
         discrete_state.get_mutable_vector(self._tau_state).SetFromVector(tau)

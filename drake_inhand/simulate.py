@@ -170,19 +170,25 @@ def collect_log(sim, root_context, name: str, seed: int) -> NativeLog:
     """The native log of a finished run: measurements and truth at the sensor's instants."""
     data = {key: logger.FindLog(root_context) for key, logger in sim.loggers.items()}
     # The sensor's own stamps (sample k at k/rate), not the logger's publish times, which
-    # differ from them by round-off: the estimator steps on the stamps.
-    t = data["sample_time"].data()[0]
+    # differ from them by round-off: the estimator steps on the stamps. A dropped sample
+    # (sensor faults) leaves its predecessor on show: one row per delivered sample.
+    stamps = data["sample_time"].data()[0]
+    rows = np.flatnonzero(np.r_[True, np.diff(stamps) > 0])
+    t = stamps[rows]
+
+    def column(key):
+        return data[key].data().T[rows]
     return NativeLog(
         t=t.copy(),
         joint_names=list(sim.joint_names),
-        q=data["q"].data().T.copy(),
-        v=data["v"].data().T.copy(),
-        tau=data["tau"].data().T.copy(),
+        q=column("q"),
+        v=column("v"),
+        tau=column("tau"),
         torque_kind=sim.sensor.torque_kind,
-        X_PO_true=data["X_PO"].data().T.reshape(-1, 4, 4).copy(),
+        X_PO_true=column("X_PO").reshape(-1, 4, 4),
         X_PO_init=sim.X_PO_init.GetAsMatrix4(),
         contact_link_names=list(sim.link_names),
-        in_contact=data["in_contact"].data().T > 0.5,
+        in_contact=column("in_contact") > 0.5,
         scenario=name,
         seed=seed,
     )
