@@ -68,8 +68,15 @@ class FaultDraws:
     spike_sign: float  # ±1
 
 
-def fault_draws(seed: int, sample_index: int, num_joints: int) -> FaultDraws:
-    """Draws for sample ``sample_index``, independent of the noise draws (another stream)."""
+NO_DRAWS = FaultDraws(drop=1.0, spike=1.0, spike_joint=0, spike_sign=1.0)
+
+
+def fault_draws(faults: SensorFaults, seed: int, sample_index: int, num_joints: int
+                ) -> FaultDraws:
+    """Draws for sample ``sample_index``, independent of the noise draws (another stream);
+    none (and no cost, ~20 µs a sample) when no fault is random."""
+    if faults.drop_probability == 0.0 and faults.spike_probability == 0.0:
+        return NO_DRAWS
     rng = np.random.default_rng(np.random.SeedSequence((seed, sample_index, 1)))
     drop, spike = rng.random(2)
     return FaultDraws(float(drop), float(spike), int(rng.integers(num_joints)),

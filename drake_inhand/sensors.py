@@ -343,7 +343,7 @@ class JointSensorModel(LeafSystem):
         # from the held sample, which a dropped sample leaves behind.
         index = sample_index_at(context.get_time(), self._config.rate_hz) + 1
         faults = self._config.faults
-        if is_dropped(faults, fault_draws(self._seed, index, self._num_joints),
+        if is_dropped(faults, fault_draws(faults, self._seed, index, self._num_joints),
                       index / self._config.rate_hz):
             return  # never delivered: the last sample stays on show
         for newest, previous in zip(self._newest_states, self._previous_states, strict=True):
@@ -371,7 +371,8 @@ class JointSensorModel(LeafSystem):
             config.quantum_tau,
             draws[2],
         )
-        q, tau = apply_faults(config.faults, fault_draws(self._seed, index, self._num_joints),
+        q, tau = apply_faults(config.faults,
+                              fault_draws(config.faults, self._seed, index, self._num_joints),
                               time, q, tau, context.get_discrete_state(self._q_state).value())
         discrete_state.get_mutable_vector(self._q_state).SetFromVector(q)
         discrete_state.get_mutable_vector(self._v_state).SetFromVector(v)
