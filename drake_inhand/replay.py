@@ -125,7 +125,7 @@ class ReplayResult:
     prepared: PreparedLog
     estimate: EstimateLog
     wall_time_s: float
-    # Log-clock time (s) of the replay's time 0, the first sample.
+    # The log's t (JointLog.t) of the replay's time 0, the first sample.
     start_time: float
     link_names: list[str] = dc.field(default_factory=list)
     symmetry_axis_O: list | None = None
@@ -142,7 +142,7 @@ class ReplayResult:
     @property
     def log_times(self) -> np.ndarray:
         """The estimates' sample stamps on the log's clock (s)."""
-        return self.estimate.t + self.start_time
+        return self.estimate.t + self.start_time + self.prepared.log.time_offset
 
     def summary(self) -> dict:
         log = self.prepared.log

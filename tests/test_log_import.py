@@ -31,7 +31,8 @@ def arrays():
 
 def assert_same(log, arrays, atol_t=1e-9):
     t, q, v, tau = arrays
-    np.testing.assert_allclose(log.t, t, rtol=0, atol=atol_t)
+    np.testing.assert_allclose(log.t + log.time_offset, t, rtol=0, atol=atol_t)
+    assert log.t[0] == 0.0 and log.time_offset == pytest.approx(t[0])
     np.testing.assert_array_equal(log.q, q)
     np.testing.assert_array_equal(log.v, v)
     np.testing.assert_array_equal(log.tau, tau)
@@ -240,7 +241,8 @@ def test_zero_header_stamps_fall_back_to_record_times(tmp_path, arrays):
     messages = joint_state_messages(np.zeros_like(t), NAMES, q, v, tau)
     record = [int(1e9 * (100.0 + k * 0.002)) for k in range(len(t))]
     log = load_joint_state_bag(write_ros1_bag(tmp_path / "a.bag", messages, record_times=record))
-    np.testing.assert_allclose(log.t, 100.0 + 0.002 * np.arange(len(t)), atol=1e-6)
+    np.testing.assert_allclose(log.t + log.time_offset, 100.0 + 0.002 * np.arange(len(t)),
+                               atol=1e-6)
     assert any("every header stamp is zero; using the bag's record times" in w
                for w in log.warnings)
 
@@ -254,4 +256,4 @@ def test_the_public_real_bag_reads_and_says_what_it_lacks():
     text = "\n".join(log.warnings)
     assert "the log has no velocities" in text and "the log has no torques" in text
     assert "every header stamp is zero; using the bag's record times" in text
-    assert np.all(np.diff(log.t) > 0) and log.t[0] > 1.4e9
+    assert np.all(np.diff(log.t) > 0) and log.time_offset > 1.4e9 and log.t[0] == 0.0

@@ -112,6 +112,27 @@ def test_bag_of_the_same_samples_gives_the_same_estimates(recorded, tmp_path):
     assert "final_position_error_mm" not in from_bag.summary()["estimator"]
 
 
+def test_unix_time_stamps_replay_like_stamps_from_zero(recorded, tmp_path):
+    """At 1.7e9 s a double resolves 2.4e-7 s: stamps become seconds only after the first one
+    is taken off in integer ns, or 1 kHz samples would miss their 1 ms ticks."""
+    scenario, result, _ = recorded
+    scenario = copy.deepcopy(scenario)
+    scenario.estimator.period = 0.001
+    log = result.log
+    estimates = []
+    for start_ns in (0, 1_700_000_000 * 10**9):
+        bag = write_ros1_bag(tmp_path / f"from_{start_ns}.bag", joint_state_messages(
+            log.t, log.joint_names, log.q, log.v, log.tau, start_ns=start_ns))
+        imported = load_joint_state_bag(bag)
+        assert imported.time_span == pytest.approx((start_ns / 1e9, start_ns / 1e9 + 1.1))
+        out = run_replay(SCENARIO, copy.deepcopy(scenario),
+                         prepare_log(imported, log.joint_names), progress=False)
+        estimates.append(out.estimate)
+        assert out.log_times[-1] == pytest.approx(start_ns / 1e9 + 1.1, abs=1e-6)
+    assert len(estimates[0].t) == len(estimates[1].t) == log.num_samples
+    np.testing.assert_array_equal(estimates[0].X_PO, estimates[1].X_PO)
+
+
 def test_velocity_free_log_replays_on_joint_positions_and_torques(recorded, tmp_path):
     scenario, result, _ = recorded
     log = result.log

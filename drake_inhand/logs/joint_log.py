@@ -24,7 +24,9 @@ class JointLog:
     Attributes
     ----------
     source : where the samples came from, e.g. ``run.bag, topic /joint_states``.
-    t : (N,) sample times in s on the log's clock, strictly increasing.
+    t : (N,) sample times in s, strictly increasing, from ``time_offset`` on the log's clock.
+    time_offset : the log-clock time (s) of t = 0. Importers of Unix-time stamps subtract
+        the first stamp in integer ns (µs) first: at 1.7e9 s a double resolves only 2.4e-7 s.
     joint_names : (m) names of the columns; an LCM log without names uses "0", "1", …
     q : (N, m) joint positions (rad).
     v : (N, m) joint velocities (rad/s), or None when no sample has any.
@@ -52,6 +54,7 @@ class JointLog:
     scenario: str = ""
     warnings: list[str] = dc.field(default_factory=list)
     indexed: bool = False
+    time_offset: float = 0.0
 
     def __post_init__(self):
         if self.torque_kind not in TORQUE_KINDS:
@@ -71,7 +74,7 @@ class JointLog:
     @property
     def time_span(self) -> tuple[float, float]:
         """(first, last) sample time in s on the log's clock."""
-        return float(self.t[0]), float(self.t[-1])
+        return self.time_offset + float(self.t[0]), self.time_offset + float(self.t[-1])
 
     def rows(self, keep: np.ndarray) -> JointLog:
         """The log restricted to the samples where ``keep`` (bool (N,)) holds."""
@@ -103,12 +106,12 @@ def monotonic_samples(t: np.ndarray, source: str, what: str = "sample"
     -------
     keep : (N,) bool; warnings : list of str (empty when every sample is kept).
     """
-    t = np.asarray(t, dtype=float)
+    t = np.asarray(t)
     keep = np.zeros(len(t), bool)
     repeated, backwards, invalid = [], [], []
     last = -np.inf
     for k, time in enumerate(t):
-        if not np.isfinite(time):
+        if not np.isfinite(float(time)):
             invalid.append(k)
         elif time == last:
             repeated.append(k)
@@ -123,11 +126,11 @@ def monotonic_samples(t: np.ndarray, source: str, what: str = "sample"
     if repeated:
         k = repeated[0]
         warnings.append(f"{source}: {len(repeated)} {what}s repeat the time stamp of the "
-                        f"{what} before (first: {what} {k} at t = {t[k]:.9f} s); skipped")
+                        f"{what} before (first: {what} {k}); skipped")
     if backwards:
         k = backwards[0]
-        before = t[:k][keep[:k]][-1]
+        before = int(np.flatnonzero(keep[:k])[-1])
         warnings.append(f"{source}: {len(backwards)} {what}s have a time stamp before an "
-                        f"earlier {what}'s (first: {what} {k}, {before - t[k]:.6f} s back); "
+                        f"earlier {what}'s (first: {what} {k}, before {what} {before}); "
                         f"skipped")
     return keep, warnings

@@ -111,16 +111,17 @@ def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
         elif empty[key]:
             warnings.append(f"{source}: {empty[key]} of {n} messages have an empty "
                             f"{fields[key]}; their samples are rejected")
-    utime = np.array([message.utime for _, message in messages], dtype=float)
+    utime = np.array([message.utime for _, message in messages], dtype=np.int64)  # µs
     if np.all(utime == 0):
-        t = np.array([timestamp / 1e6 for timestamp, _ in messages])
+        utime = np.array([timestamp for timestamp, _ in messages], dtype=np.int64)
         warnings.append(f"{source}: every utime is zero; using the log's receive times")
-    else:
-        t = utime / 1e6
-    log = JointLog(source=source, t=t, joint_names=[str(j) for j in range(m)], q=arrays["q"],
-                   v=arrays["v"], tau=arrays["tau"], torque_kind="actuator",
-                   warnings=warnings, indexed=True)
-    keep, time_warnings = monotonic_samples(t, source, "message")
+    keep, time_warnings = monotonic_samples(utime, source, "message")
+    # Relative to the first kept stamp in integer µs, then seconds: exact to the µs.
+    offset = int(utime[keep][0])
+    log = JointLog(source=source, t=(utime - offset) / 1e6,
+                   joint_names=[str(j) for j in range(m)], q=arrays["q"], v=arrays["v"],
+                   tau=arrays["tau"], torque_kind="actuator", warnings=warnings, indexed=True,
+                   time_offset=offset / 1e6)
     log = log.rows(keep)
     log.warnings += time_warnings
     return log

@@ -74,11 +74,10 @@ def _joint_log(source: str, messages: list, torque_kind: str) -> JointLog:
     arrays = {field: np.full((n, m), np.nan) for field in ("position", "velocity", "effort")}
     empty = {field: 0 for field in arrays}
     malformed, joint_sets = [], []
-    stamps, record = np.empty(n), np.empty(n)
+    stamps, record = np.empty(n, np.int64), np.empty(n, np.int64)  # ns
     for k, (record_time, message) in enumerate(messages):
-        # Integer nanoseconds over 1e9 rounds once: k ms stamps give exactly k / 1000.
-        stamps[k] = (message.header.stamp.sec * 10**9 + message.header.stamp.nanosec) / 1e9
-        record[k] = record_time / 1e9
+        stamps[k] = message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
+        record[k] = record_time
         columns = [column[name] for name in message.name]
         if not joint_sets or joint_sets[-1][1] != tuple(message.name):
             joint_sets.append((k, tuple(message.name)))
@@ -122,17 +121,15 @@ def _joint_log(source: str, messages: list, torque_kind: str) -> JointLog:
             if empty[field]:
                 warnings.append(f"{source}: {empty[field]} of {n} messages have an empty "
                                 f"{field} array; their samples are rejected")
-    if np.all(stamps == 0.0):
-        t = record
+    if np.all(stamps == 0):
+        stamps = record
         warnings.append(f"{source}: every header stamp is zero; using the bag's record times")
-    else:
-        t = stamps
-    log = JointLog(source=source, t=t, joint_names=names, q=arrays["position"],
-                   v=fields["velocity"], tau=fields["effort"], torque_kind=torque_kind,
-                   warnings=warnings)
-    keep, time_warnings = monotonic_samples(t, source, "message")
+    keep, time_warnings = monotonic_samples(stamps, source, "message")
+    # Relative to the first kept stamp in integer ns, then seconds: exact to the ns.
+    offset = int(stamps[keep][0])
+    log = JointLog(source=source, t=(stamps - offset) / 1e9, joint_names=names,
+                   q=arrays["position"], v=fields["velocity"], tau=fields["effort"],
+                   torque_kind=torque_kind, warnings=warnings, time_offset=offset / 1e9)
     log = log.rows(keep)
     log.warnings += time_warnings
-    if not keep.any():
-        raise ValueError(f"{source}: no message has a usable time stamp")
     return log

@@ -12,21 +12,21 @@ from pathlib import Path
 import numpy as np
 
 
-def joint_state_messages(t, names, q, v=None, tau=None):
-    """One dict per message: stamp (s), names and the three arrays (empty when None)."""
+def joint_state_messages(t, names, q, v=None, tau=None, start_ns: int = 0):
+    """One dict per message: stamp (integer ns: ``start_ns`` + t in ns, as a driver stamps
+    them), names and the three arrays (empty when None)."""
     messages = []
     for k in range(len(t)):
         messages.append({
-            "stamp": float(t[k]), "name": list(names),
+            "stamp": start_ns + int(round(float(t[k]) * 1e9)), "name": list(names),
             "position": np.ascontiguousarray(q[k], float),
             "velocity": np.zeros(0) if v is None else np.ascontiguousarray(v[k], float),
             "effort": np.zeros(0) if tau is None else np.ascontiguousarray(tau[k], float)})
     return messages
 
 
-def _stamp(seconds: float):
-    sec = int(np.floor(seconds))
-    return sec, int(round((seconds - sec) * 1e9))
+def _stamp(nanoseconds: int):
+    return divmod(int(nanoseconds), 10**9)
 
 
 def write_ros1_bag(path: Path, messages, topic="/joint_states", record_times=None,
@@ -67,14 +67,12 @@ def write_ros2_bag(path: Path, messages, topic="/joint_states", storage="mcap"):
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(path, version=8, storage_plugin=plugin) as writer:
         connection = writer.add_connection(topic, JointState.__msgtype__, typestore=store)
-        written = []
-        for m in messages:
+        for k, m in enumerate(messages):
             sec, nanosec = _stamp(m["stamp"])
-            written.append(m)
             message = JointState(header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=""),
                                  name=m["name"], position=m["position"],
                                  velocity=m["velocity"], effort=m["effort"])
-            writer.write(connection, 10**9 + 10**6 * len(written),
+            writer.write(connection, 10**9 + 10**6 * k,
                          store.serialize_cdr(message, JointState.__msgtype__))
     return path
 
