@@ -56,7 +56,7 @@ def plot_run(path, t, X_PO, P_pose, num_contacts, forces, link_names, *, truth_t
                           label=f"{name} truth")
         axis.set_ylabel(label)
         axis.grid(True, alpha=0.3)
-    top.legend(ncol=3 if X_PO_true is not None else 3, fontsize=8, loc="best",
+    top.legend(ncol=3, fontsize=8, loc="best",
                title="shaded: estimate ± 3σ", title_fontsize=8)
     bottom.step(t, num_contacts, where="post", color="black", label="contacts")
     bottom.set_ylabel("contacts")

@@ -66,7 +66,8 @@ def prepare_log(log: JointLog, model_joints: list[str], joint_map: JointMap | No
                   if not np.isfinite(getattr(mapped, name)[k]).all()]
         warnings.append(f"{log.source}: {int(bad.sum())} of {len(bad)} samples have NaN or "
                         f"infinite model-joint values (first: sample {k}, in "
-                        f"{', '.join(fields)}); the estimator rejects and counts them")
+                        f"{', '.join(fields)}); the estimator rejects and counts those it "
+                        f"steps on")
     if bad.all():
         raise ValueError(_with_warnings(f"{log.source}: no sample has finite values for every "
                                         f"model joint", warnings))

@@ -211,13 +211,14 @@ class JointSensorModel(LeafSystem):
     hold the newest sample stamped at or before t (within ``STAMP_TOLERANCE``), whichever
     order Drake runs events meant to be simultaneous in.
 
-    A periodic discrete update at ``config.rate_hz`` (offset 0) takes sample k at
-    ``t_k = k / rate_hz`` and stores ``q = q_true + bias_q + sigma_q·n``,
-    ``v = v_true + sigma_v·n``, ``tau = tau_true + bias_tau + sigma_tau·n`` (then quantised,
-    see :func:`corrupt`) in the discrete state; the outputs read only that state, so they are
-    piecewise constant and have no direct feedthrough from the inputs. An initialization event
-    takes the sample at the initial time as well, so the outputs hold a measurement (not the
-    default state) from the first step on.
+    A periodic discrete update at ``config.rate_hz`` (offset 0) at ``t_(k-1)`` takes sample k,
+    stamped ``t_k = k / rate_hz`` (the plant's sampled output there is already x_k), and stores
+    ``q = q_true + bias_q + sigma_q·n``, ``v = v_true + sigma_v·n``,
+    ``tau = tau_true + bias_tau + sigma_tau·n`` (then quantised, see :func:`corrupt`, and with
+    any :class:`SensorFaults`) in the discrete state; the outputs read only that state and the
+    time, so they are piecewise constant and have no direct feedthrough from the inputs. An
+    initialization event takes the sample at the initial time as well, so the outputs hold a
+    measurement (not the default state) from the first step on.
 
     The noise ``n`` of sample k depends only on ``(seed, k)`` (:func:`standard_normal_draws`):
     a new Simulator with the same seed reproduces bit-identical measurements.
@@ -264,7 +265,7 @@ class JointSensorModel(LeafSystem):
         self._tau_state = self.DeclareDiscreteState(BasicVector(nan_vector))
         self._sample_time_state = self.DeclareDiscreteState(BasicVector([np.nan]))
         # The sample before the newest, in the same layout: the newest one is stamped a
-        # period ahead of the update that took it (counted samples, below).
+        # period ahead of the update that took it (see the events below).
         self._previous_states = [self.DeclareDiscreteState(BasicVector(nan_vector))
                                  for _ in range(3)] + [
                                      self.DeclareDiscreteState(BasicVector([np.nan]))]

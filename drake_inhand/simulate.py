@@ -129,10 +129,11 @@ class EstimateLog:
                 for key, logger in loggers.items()}
         diagnostics = {name: data["diagnostics_vector"][:, i]
                        for i, name in enumerate(DIAGNOSTICS)}
-        keep = np.isfinite(diagnostics["time"])
-        # One row per filter step: the logger may publish the same step twice.
-        _, first = np.unique(diagnostics["time"][keep], return_index=True)
-        rows = np.flatnonzero(keep)[first]
+        keep = np.flatnonzero(np.isfinite(diagnostics["time"]))
+        # One row per filter step, its last: the logger publishes at its own period, and
+        # samples rejected after the step are counted only in later rows of the same step.
+        times = diagnostics["time"][keep]
+        rows = keep[np.r_[times[1:] != times[:-1], True]]
         return cls(t=diagnostics["time"][rows],
                    X_PO=data["X_PO_matrix"][rows].reshape(-1, 4, 4),
                    P_pose=data["pose_covariance"][rows].reshape(-1, 6, 6),

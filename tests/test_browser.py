@@ -69,6 +69,7 @@ def check_scene(browser):
     while not all((scene := browser.scene(LAYERS))["has"]) and time.monotonic() < deadline:
         time.sleep(0.25)
     assert scene["has"] == [True] * len(LAYERS), dict(zip(LAYERS, scene["has"], strict=True))
+    # A marker layer per link (hidden while it has no contact).
     assert "link_3.0_tip" in scene["contacts"] and "link_15.0_tip" in scene["contacts"]
     return scene
 
@@ -97,10 +98,15 @@ def test_recording_plays_offline_with_every_layer(recorded, tmp_path):
     try:
         browser.open(html.resolve().as_uri())
         check_scene(browser)
-        # The recording carries the animation: its clips run to the end of the run.
+        # The recording carries the animation: its clips run to the end of the run, where
+        # (played once, clamped) it shows the estimator's final contacts.
         duration = browser.wait_for("viewer.animator && viewer.animator.duration", 30)
         assert duration == pytest.approx(result.duration_s, abs=0.1)
-        time.sleep(1.0)
+        time.sleep(duration + 1.0)
+        visible = json.loads(browser.evaluate(VISIBLE_CONTACTS_JS))
+        estimated = [name for name, on in zip(result.log.contact_link_names,
+                                              result.estimate.in_contact[-1], strict=True) if on]
+        assert sorted(visible) == sorted(estimated) and len(visible) >= 4
         save_screenshot(browser, tmp_path, "fingertip_recording.png")
     finally:
         browser.close()

@@ -105,6 +105,28 @@ def test_joint_map_errors_name_the_file_and_the_joints(tmp_path, arrays):
     (tmp_path / "bad.yaml").write_text("joint:\n  a: joint_0.0\n")
     with pytest.raises(ValueError, match=r"bad\.yaml: not a joint map"):
         load_joint_map(tmp_path / "bad.yaml")
+    (tmp_path / "syntax.yaml").write_text("joints: [a, b\n")
+    with pytest.raises(ValueError, match=r"syntax\.yaml: not a joint map"):
+        load_joint_map(tmp_path / "syntax.yaml")
+
+
+def test_a_joint_map_adds_to_the_names_that_match(tmp_path, arrays):
+    t, q, v, tau = arrays
+    names = NAMES[:15] + ["thumb_tip_joint"]
+    log = load_joint_state_bag(write_ros1_bag(
+        tmp_path / "a.bag", joint_state_messages(t, names, q, v, tau)))
+    mapped = map_to_model(log, NAMES, JointMap({"thumb_tip_joint": "joint_15.0"}), "map.yaml")
+    np.testing.assert_array_equal(mapped.q, q)
+    with pytest.raises(ValueError, match=r"missing joint_15\.0.*Add them to map\.yaml"):
+        map_to_model(log, NAMES, JointMap({"thumb_tip_joint": "joint_14.0"}), "map.yaml")
+
+
+def test_a_joint_named_twice_in_a_message_is_an_error(tmp_path, arrays):
+    t, q, v, tau = arrays
+    messages = joint_state_messages(t, NAMES, q, v, tau)
+    messages[3]["name"] = [NAMES[0]] + NAMES[:15]
+    with pytest.raises(ValueError, match=r"message 3 names joint_0\.0 more than once"):
+        load_joint_state_bag(write_ros1_bag(tmp_path / "a.bag", messages))
 
 
 # --- Bad input --------------------------------------------------------------------------------
@@ -145,8 +167,28 @@ def test_garbage_lcm_log_is_refused_and_a_cut_one_keeps_its_complete_events(tmp_
     log = load_allegro_lcm_log(tmp_path / "cut.lcm")
     assert log.num_samples == len(t) - 1
     np.testing.assert_array_equal(log.q, q[:-1])
-    assert any("the last" in w and "do not form a complete event" in w and
-               f"replaying the {len(t) - 1} complete events" in w for w in log.warnings)
+    assert any("was cut off: its last" in w and "do not form a complete event" in w and
+               f"replaying the {len(t) - 1} events on ALLEGRO_STATUS" in w
+               for w in log.warnings)
+    # Damage inside the file (event 20's sync word) is not a cut-off end: what is lost says so.
+    damaged = bytearray(data)
+    event_bytes = len(data) // len(t)
+    damaged[20 * event_bytes] ^= 0xFF
+    (tmp_path / "damaged.lcm").write_bytes(bytes(damaged))
+    log = load_allegro_lcm_log(tmp_path / "damaged.lcm")
+    # lcm's reader stops at the last event whose successor it cannot find.
+    assert log.num_samples == 19
+    np.testing.assert_array_equal(log.q, q[:19])
+    assert any("is damaged after event 19" in w and "more event starts" in w and "lost" in w
+               for w in log.warnings)
+    # A message of the right type but cut short is named, not a traceback.
+    import lcm
+
+    short = lcm.EventLog(str(tmp_path / "short.lcm"), "w", overwrite=True)
+    short.write_event(0, "ALLEGRO_STATUS", data[28 + len("ALLEGRO_STATUS"):][:40])
+    short.close()
+    with pytest.raises(ValueError, match=r"message 0 is not an lcmt_allegro_status"):
+        load_allegro_lcm_log(tmp_path / "short.lcm")
 
 
 def test_missing_topic_lists_the_topics_present(tmp_path, arrays):

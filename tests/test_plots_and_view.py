@@ -54,7 +54,7 @@ def test_plot_is_written_with_and_without_truth(tmp_path):
 
 
 def test_the_view_is_only_in_the_diagram_when_asked_for():
-    """Visualisation off costs nothing: no visualizer system, nothing evaluates the view."""
+    """Visualisation off costs nothing: without a Meshcat there is no visualizer system."""
     from drake_inhand.scenario import load_scenario
     from drake_inhand.simulation import build_simulation
     from drake_inhand.visualize import start_meshcat

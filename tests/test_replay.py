@@ -147,17 +147,23 @@ def test_velocity_free_log_replays_on_joint_positions_and_torques(recorded, tmp_
 
 
 def test_nan_samples_are_rejected_and_counted(recorded):
+    """NaN samples off and on the estimator's 10 ms ticks, some after its last good step:
+    each one a step lands on is rejected and counted, in the final count too."""
     scenario, result, _ = recorded
     log = from_native(result.log, "native")
     q = log.q.copy()
-    bad = np.arange(100, 300, 10)  # on the estimator's 10 ms ticks
+    bad = np.r_[np.arange(103, 300, 7), np.arange(1050, log.num_samples)]
     q[bad, 3] = np.nan
     log = dc.replace(log, q=q)
     prepared = prepare_log(log, log.joint_names)
     assert any(f"{len(bad)} of {log.num_samples} samples have NaN or infinite model-joint values "
-               "(first: sample 100, in q)" in w for w in prepared.warnings)
+               "(first: sample 103, in q); the estimator rejects and counts those it steps on"
+               in w for w in prepared.warnings)
     out = run_replay(SCENARIO, copy.deepcopy(scenario), prepared, progress=False)
-    assert out.summary()["estimator"]["rejected_samples"] == len(bad)
+    ticks = np.rint(np.arange(0.0, 1.1 + 1e-9, 0.01) * 1000).astype(int)
+    stepped_on = np.intersect1d(ticks, bad)
+    assert len(stepped_on) >= 8 and stepped_on[-1] == log.num_samples - 1
+    assert out.summary()["estimator"]["rejected_samples"] == len(stepped_on)
     assert np.isfinite(out.estimate.X_PO).all()
 
 

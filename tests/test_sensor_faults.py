@@ -1,5 +1,5 @@
 """Injected sensor faults: each has its signature in the sensor's output, and the estimator
-in the loop survives each one (no NaN, better than no tracking, bad samples counted)."""
+in the loop survives each one (no NaN, better than no tracking, contacts kept)."""
 
 import copy
 

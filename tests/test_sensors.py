@@ -1,11 +1,11 @@
 """Tests of drake_inhand.sensors: noise statistics, bias, quantisation, rate, determinism.
 
-Sample convention (see ``JointSensorModel._take_next_sample``): samples are counted, not derived
-from the event time. The initialization event takes sample 0 (``sample_time`` 0, noise draw 0);
-each periodic update takes sample k = held index + 1, labelled ``k / rate_hz`` with noise
-``standard_normal_draws(seed, k, m)``. So the update at ``t_j = j / rate_hz`` stores sample
-j + 1, stamped t_(j+1); the outputs are causal and show it from t_(j+1) on: between ``t_j``
-and ``t_(j+1)`` they hold sample j.
+Sample convention (see ``JointSensorModel._take_next_sample``): the initialization event
+takes sample 0 (``sample_time`` 0, noise draw 0); the periodic update at ``t_j`` takes sample
+k = j + 1, labelled ``k / rate_hz`` with noise ``standard_normal_draws(seed, k, m)`` (with
+Drake's sampled output ports the plant's state there is already x_(j+1)), stamped t_(j+1);
+the outputs are causal and show it from t_(j+1) on: between ``t_j`` and ``t_(j+1)`` they
+hold sample j.
 """
 
 import dataclasses as dc

@@ -1,7 +1,8 @@
 """Replay speed on a long log: ``python -m drake_inhand.benchmarks.replay``.
 
-Builds ``--minutes`` (default 10) of 1 kHz joint data: the scenario's grasp, simulated
-without sensor noise, then the final held state, with the scenario's sensor noise model
+Builds ``--minutes`` (default 10) of joint data at the scenario's sensor rate (1 kHz): the
+scenario's grasp, simulated with ideal sensors, then the final held state, with the
+scenario's sensor model (noise, bias and quantisation; not its faults)
 (``sensors.corrupt``, draw k for sample k) on every sample. Writes it as a native log and,
 with ``--formats``, as a ROS 2 bag (mcap), a ROS 1 bag and an LCM log; then times, per
 format, the import and the replay through the diagram (LogReplaySource -> estimator) at the
@@ -27,7 +28,12 @@ from drake_inhand.logs.native import NativeLog, save_native_log
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.replay import prepare_log, run_replay
 from drake_inhand.scenario import load_scenario
-from drake_inhand.sensors import corrupt, per_joint_vector, standard_normal_draws
+from drake_inhand.sensors import (
+    JointSensorConfig,
+    corrupt,
+    per_joint_vector,
+    standard_normal_draws,
+)
 from drake_inhand.simulate import run_simulation
 
 FORMATS = ("native", "ros2", "ros1", "lcm")
@@ -37,7 +43,10 @@ def long_log(name: str, minutes: float, seed: int = 0) -> NativeLog:
     """The grasp (noiseless simulation) held for ``minutes`` in all, with sensor noise."""
     _, scenario = load_scenario(name)
     clean = copy.deepcopy(scenario)
-    clean.sensor.sigma_q = clean.sensor.sigma_v = clean.sensor.sigma_tau = 0.0
+    # The true signals: corrupt() below adds the noise, bias and quantisation once.
+    clean.sensor = JointSensorConfig(rate_hz=scenario.sensor.rate_hz,
+                                     sigma_q=0.0, sigma_v=0.0, sigma_tau=0.0,
+                                     torque_kind=scenario.sensor.torque_kind)
     clean.estimator.enabled = False
     grasp = run_simulation(name, clean, seed=seed, progress=False).log
     rate = scenario.sensor.rate_hz
@@ -129,7 +138,9 @@ def main(argv=None) -> int:
         for kind in args.formats:
             path = write(log, kind, Path(directory))
             results.append(measure(args.scenario, kind, path, args.period))
-    print(f"{args.scenario}: {args.minutes:g} min of {log.num_samples} samples at 1 kHz")
+    rate = (log.num_samples - 1) / (log.t[-1] - log.t[0])
+    print(f"{args.scenario}: {args.minutes:g} min of {log.num_samples} samples at "
+          f"{rate:g} Hz")
     print(f"{'format':<7} | {'period ms':>9} | {'steps':>6} | {'import s':>8} | "
           f"{'replay s':>8} | {'RTF replay':>10} | {'RTF import+replay':>17} | step ms")
     for r in results:

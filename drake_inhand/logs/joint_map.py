@@ -7,8 +7,9 @@ A joint map file (loaded with ``yaml_load_typed``)::
       "0": joint_0.0
       "1": joint_1.0
 
-Without a map, a log with joint names must name every model joint; a log without names
-(LCM) with exactly as many joints as the model takes them in model order, which is Drake's
+Log joints whose names match model joints map by name, and a map's entries add to (or
+override) those; every model joint must be covered. A log without names (LCM) and without a
+map, with exactly as many joints as the model, takes them in model order, which is Drake's
 Allegro driver order for the Allegro model.
 """
 
@@ -27,6 +28,7 @@ class JointMap:
 
 
 def load_joint_map(path) -> JointMap:
+    import yaml
     from pydrake.common.yaml import yaml_load_typed
 
     path = Path(path)
@@ -34,7 +36,7 @@ def load_joint_map(path) -> JointMap:
         raise FileNotFoundError(f"{path}: joint map file does not exist")
     try:
         joint_map = yaml_load_typed(schema=JointMap, filename=str(path), defaults=JointMap())
-    except RuntimeError as error:
+    except (RuntimeError, yaml.YAMLError, UnicodeDecodeError) as error:
         raise ValueError(f"{path}: not a joint map (expected a 'joints' mapping of log joint "
                          f"to model joint): {error}") from error
     targets = list(joint_map.joints.values())
@@ -57,7 +59,8 @@ def map_to_model(log: JointLog, model_joints: list[str], joint_map: JointMap | N
     joint names, or when the map names a joint the log or the model does not have.
     """
     columns = {name: j for j, name in enumerate(log.joint_names)}
-    if joint_map is not None and joint_map.joints:
+    mapped = joint_map is not None and bool(joint_map.joints)
+    if mapped:
         unknown_log = [name for name in joint_map.joints if name not in columns]
         unknown_model = [name for name in joint_map.joints.values() if name not in model_joints]
         if unknown_log:
@@ -66,15 +69,21 @@ def map_to_model(log: JointLog, model_joints: list[str], joint_map: JointMap | N
         if unknown_model:
             raise ValueError(f"{where}: maps onto joints the model does not have: "
                              f"{_names(unknown_model)}; the model has {_names(model_joints)}")
-        to_model = {model: columns[name] for name, model in joint_map.joints.items()}
-    elif log.indexed and len(log.joint_names) == len(model_joints):
+    if log.indexed and not mapped and len(log.joint_names) == len(model_joints):
         to_model = {model: j for j, model in enumerate(model_joints)}
     else:
+        # Names that match, then the map's entries, which take precedence.
         to_model = {name: columns[name] for name in model_joints if name in columns}
+        if mapped:
+            to_model |= {model: columns[name] for name, model in joint_map.joints.items()}
     missing = [name for name in model_joints if name not in to_model]
     if missing:
-        hint = ("pass a joint map (--joint-map FILE) from the log's indices to model joints"
-                if log.indexed else "pass a joint map (--joint-map FILE) to say which is which")
+        if mapped:
+            hint = f"add them to {where}"
+        elif log.indexed:
+            hint = "pass a joint map (--joint-map FILE) from the log's indices to model joints"
+        else:
+            hint = "pass a joint map (--joint-map FILE) to say which is which"
         raise ValueError(
             f"{log.source}: the log's joints do not cover the model's: missing "
             f"{_names(missing)}. Model joints: {_names(model_joints)}. Log joints: "

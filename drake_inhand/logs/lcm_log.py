@@ -10,6 +10,7 @@ receive time, with a warning.
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -60,9 +61,17 @@ def load_allegro_lcm_log(path, channel: str = DEFAULT_CHANNEL) -> JointLog:
         log.close()
     warnings = []
     if consumed < size:
-        warnings.append(f"{path}: the last {size - consumed} bytes do not form a complete "
-                        f"event (the log was cut off); replaying the {sum(channels.values())} "
-                        f"complete events")
+        with open(path, "rb") as file:
+            file.seek(consumed)
+            rest = file.read()
+        # More event starts in what could not be read: damage inside, not a cut-off end.
+        starts = rest.count(SYNC_WORD, 1)
+        what = (f"is damaged after event {sum(channels.values())}: the {len(rest)} bytes "
+                f"after it, which hold {starts} more event starts, cannot be read and are "
+                f"lost" if starts else
+                f"was cut off: its last {len(rest)} bytes do not form a complete event")
+        warnings.append(f"{path}: the log {what}; replaying the {len(events)} events on "
+                        f"{channel} before them")
     if not events:
         present = ", ".join(f"{name} ({count} events)" for name, count in sorted(channels.items()))
         raise ValueError(f"{path}: no channel {channel!r}; the log has: "
@@ -71,7 +80,7 @@ def load_allegro_lcm_log(path, channel: str = DEFAULT_CHANNEL) -> JointLog:
     for k, event in enumerate(events):
         try:
             messages.append((event.timestamp, lcmt_allegro_status.decode(event.data)))
-        except ValueError as error:
+        except (ValueError, struct.error) as error:  # wrong type, or cut short
             raise ValueError(f"{source}: message {k} is not an lcmt_allegro_status "
                              f"({error})") from error
     return _joint_log(source, messages, warnings)

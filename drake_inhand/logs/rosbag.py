@@ -76,6 +76,10 @@ def _joint_log(source: str, messages: list, torque_kind: str) -> JointLog:
     malformed, joint_sets = [], []
     stamps, record = np.empty(n, np.int64), np.empty(n, np.int64)  # ns
     for k, (record_time, message) in enumerate(messages):
+        if len(set(message.name)) != len(message.name):
+            twice = sorted({name for name in message.name if list(message.name).count(name) > 1})
+            raise ValueError(f"{source}: message {k} names {', '.join(twice)} more than once; "
+                             f"each joint must appear once")
         stamps[k] = message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
         record[k] = record_time
         columns = [column[name] for name in message.name]
