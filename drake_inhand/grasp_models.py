@@ -158,9 +158,29 @@ class ContactKinematics:
         return self.J_PCf.shape[1]
 
 
+class ContactSet(list):
+    """A list of ContactKinematics whose fields are stacked once: the models of one filter
+    step stack the same arrays several times. Treat the stacked arrays as read-only."""
+
+    def stacked(self, name: str) -> np.ndarray:
+        cache = self.__dict__.setdefault("_stacked", {})
+        if name not in cache:
+            cache[name] = np.stack([getattr(c, name) for c in self])
+        return cache[name]
+
+
+def stacked(contacts: Sequence[ContactKinematics], name: str) -> np.ndarray:
+    """(n, ...) the field ``name`` of every contact (n ≥ 1)."""
+    if isinstance(contacts, ContactSet):
+        return contacts.stacked(name)
+    return np.stack([getattr(c, name) for c in contacts])
+
+
 def finger_points(contacts: Sequence[ContactKinematics]) -> np.ndarray:
     """(n, 3) finger contact points p_PCf."""
-    return np.array([c.p_PCf for c in contacts], dtype=float).reshape(len(contacts), 3)
+    if not contacts:
+        return np.zeros((0, 3))
+    return stacked(contacts, "p_PCf")
 
 
 def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | None = None
@@ -169,7 +189,7 @@ def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | No
     m = _num_joints(contacts, num_joints)
     if not contacts:
         return np.zeros((0, m))
-    return np.vstack([c.J_PCf for c in contacts])
+    return stacked(contacts, "J_PCf").reshape(3 * len(contacts), m)
 
 
 def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -> int:
@@ -265,8 +285,7 @@ def object_contact_points(R_PO: np.ndarray, p_PO: np.ndarray,
     """(n, 3) contact points on the object in P: ``c_o,i = p_PO + R_PO p_OCo,i``."""
     if not contacts:
         return np.zeros((0, 3))
-    p_OCo = np.array([c.p_OCo for c in contacts])
-    return np.asarray(p_PO, dtype=float) + p_OCo @ np.asarray(R_PO).T
+    return np.asarray(p_PO, dtype=float) + stacked(contacts, "p_OCo") @ np.asarray(R_PO).T
 
 
 def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactKinematics],
@@ -281,7 +300,7 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     H = np.zeros((n, 3, state_dim(n, force_dim)))
     if n == 0:
         return H.reshape(0, H.shape[2])
-    s_P = np.array([c.p_OCo for c in contacts]) @ R_PO.T  # (n, 3): R s_i
+    s_P = stacked(contacts, "p_OCo") @ R_PO.T  # (n, 3): R s_i
     x, y, z = s_P.T
     H[:, [0, 1, 2], [0, 1, 2]] = 1.0
     # −[R s]× in the rotation columns 3..5.
@@ -289,7 +308,7 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     H[:, 1, 3], H[:, 1, 5] = -z, x
     H[:, 2, 3], H[:, 2, 4] = y, -x
     block = contact_block_dim(force_dim)
-    tangents = np.einsum("ij,kjl->kil", R_PO, np.array([c.T_O for c in contacts]))
+    tangents = np.einsum("ij,kjl->kil", R_PO, stacked(contacts, "T_O"))
     for i in range(n):
         start = POSE_DIM + block * i
         H[i, :, start:start + SURFACE_DIM] = tangents[i]
@@ -403,8 +422,8 @@ def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces
     if n == 0:
         return np.zeros(m), H
     # All contacts at once (this runs at every step): J (n, 3, m), normals n_P (n, 3).
-    J = np.stack([c.J_PCf for c in contacts])
-    normals = np.stack([c.n_O for c in contacts]) @ R_PO.T
+    J = stacked(contacts, "J_PCf")
+    normals = stacked(contacts, "n_O") @ R_PO.T
     loads = np.einsum("kim,ki->mk", J, normals)  # a_i = J_iᵀ n_i, one column per contact
     # Σ_i J_iᵀ (−[n_i]×) f_i, using Jᵀ [n]× = (−[n]× J)ᵀ = ((J columns) × n)ᵀ.
     H[:, ROTATION_SLICE] = -np.einsum("k,kmj->mj", forces,
@@ -443,8 +462,9 @@ def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinemati
     H = np.zeros((m, state_dim(n, 3)))
     if n == 0:
         return np.zeros(m), H
-    J = np.stack([c.J_PCf for c in contacts])  # (n, 3, m)
-    frames = np.stack([np.column_stack([c.n_O, c.T_O]) for c in contacts])  # (n, 3, 3) in O
+    J = stacked(contacts, "J_PCf")  # (n, 3, m)
+    frames = np.concatenate([stacked(contacts, "n_O")[:, :, None], stacked(contacts, "T_O")],
+                            axis=2)  # (n, 3, 3) [n, T] in O
     frames_P = np.einsum("ij,kjl->kil", R_PO, frames)
     lambdas = np.einsum("kil,kl->ki", frames_P, forces)  # (n, 3) in P
     h = np.einsum("kim,ki->m", J, lambdas)

@@ -234,9 +234,13 @@ class InHandFilter:
             return []
         positions, jacobian = self.model.finger_points(
             [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
-        return [gm.ContactKinematics.trusted(positions[i], jacobian[3 * i: 3 * i + 3],
-                                             c.p_OCo, c.T_O, c.n_O)
-                for i, c in enumerate(state.contacts)]
+        contacts = gm.ContactSet(
+            gm.ContactKinematics.trusted(positions[i], jacobian[3 * i: 3 * i + 3],
+                                         c.p_OCo, c.T_O, c.n_O)
+            for i, c in enumerate(state.contacts))
+        contacts.__dict__["_stacked"] = {"p_PCf": positions,
+                                         "J_PCf": jacobian.reshape(len(contacts), 3, -1)}
+        return contacts
 
     def joint_displacement(self, state: FilterState, q, v, dt: float) -> np.ndarray:
         """The joints' motion over the step: Δq and the trapezoid of v, weighted by their noise.
@@ -281,7 +285,7 @@ class InHandFilter:
         if not contacts:
             return False
         slipped = False
-        normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
+        normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
         mismatch = gm.finger_points(contacts) - gm.object_contact_points(
             state.R_PO, state.p_PO, contacts)
         tangential = mismatch - np.einsum("ki,ki->k", mismatch, normals)[:, None] * normals
@@ -299,7 +303,7 @@ class InHandFilter:
     def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
             return
-        J = np.vstack([c.J_PCf for c in contacts])
+        J = gm.stacked_jacobian(contacts)
         # Only joints that move a contact carry information about the state.
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
         nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
@@ -354,7 +358,7 @@ class InHandFilter:
             nu = (gm.finger_points(contacts) - c_o).ravel()
             H = gm.object_contact_points_jacobian(state.R_PO, contacts, self.force_dim)
             R = self.r_q * J @ J.T
-            normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
+            normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
             blocks = self.contact_point_covariance([c.link for c in state.contacts], normals)
             for i, block in enumerate(blocks):
                 R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += block
@@ -427,8 +431,8 @@ class InHandFilter:
         if not state.contacts:
             return contacts
         forces = np.array([c.force for c in state.contacts])
-        normals = np.stack([kin.n_O for kin in contacts]) @ state.R_PO.T
-        J = np.stack([kin.J_PCf for kin in contacts])
+        normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
+        J = gm.stacked(contacts, "J_PCf")
         c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
         gaps = cd.contact_gap(gm.finger_points(contacts), c_o, normals)
         d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
@@ -468,7 +472,7 @@ class InHandFilter:
             return
         if self.config.detection_torque == "residual" and state.contacts:
             # ĥ_τ of eq. (12) without its Jacobian, which detection does not need.
-            signal = tau_ext - np.einsum("kim,ki->m", np.stack([k.J_PCf for k in contacts]),
+            signal = tau_ext - np.einsum("kim,ki->m", gm.stacked(contacts, "J_PCf"),
                                          self.contact_forces_P(state, contacts))
         else:
             signal = tau_ext
