@@ -6,8 +6,11 @@ Chromium listens for DevTools on 127.0.0.1 only; ``websocket-client`` speaks the
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -62,7 +65,9 @@ class Browser:
     def __init__(self, width: int = 1000, height: int = 750):
         import websocket
 
-        self._profile = tempfile.TemporaryDirectory(prefix="drake_inhand_chromium_")
+        # Chromium's helper processes may still write to the profile as it goes away.
+        self._profile = tempfile.TemporaryDirectory(prefix="drake_inhand_chromium_",
+                                                    ignore_cleanup_errors=True)
         self.port = _free_port()
         self._process = subprocess.Popen(
             [chromium_or_skip(), "--headless", "--no-sandbox", "--disable-gpu",
@@ -70,7 +75,7 @@ class Browser:
              "--disable-background-networking", f"--user-data-dir={self._profile.name}",
              f"--window-size={width},{height}", "--remote-debugging-address=127.0.0.1",
              f"--remote-debugging-port={self.port}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.monotonic() + 60
         while True:
             try:
@@ -136,9 +141,13 @@ class Browser:
             self._socket.close()
         except AttributeError:
             pass
-        self._process.terminate()
+        # The whole process group: the browser and its renderer and GPU helpers.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self._process.pid, signal.SIGTERM)
         try:
             self._process.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            self._process.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._process.pid, signal.SIGKILL)
+            self._process.wait(timeout=10)
         self._profile.cleanup()
