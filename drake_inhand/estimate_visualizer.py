@@ -96,9 +96,6 @@ class EstimateVisualizer(LeafSystem):
         for name in SLIDERS:
             meshcat.AddSlider(name, 0.0, 1e4, 1e-3, 0.0)
 
-    def get_X_PO_input_port(self):
-        return self._X_PO_port
-
     def _publish(self, context):
         t = context.get_time()
         X_PO = RigidTransform(np.reshape(self._X_PO_port.Eval(context), (4, 4)))
