@@ -10,7 +10,6 @@ from pathlib import Path
 
 def _simulate(args) -> int:
     from drake_inhand.logs.native import save_native_log
-    from drake_inhand.plots import plot_run
     from drake_inhand.scenario import load_scenario, resolve_scenario_path
     from drake_inhand.simulate import run_simulation
     from drake_inhand.visualize import start_meshcat
@@ -45,22 +44,10 @@ def _simulate(args) -> int:
         args.log.parent.mkdir(parents=True, exist_ok=True)
         save_native_log(args.log, result.log)
         print(f"  log: {args.log}")
-    if result.html_path:
-        print(f"  recording: {result.html_path}")
-    if args.plot:
-        estimate, log = result.estimate, result.log
-        path = plot_run(args.plot, estimate.t, estimate.X_PO, estimate.P_pose,
-                        estimate.diagnostics["num_contacts"], estimate.forces,
-                        log.contact_link_names, truth_t=log.t, X_PO_true=log.X_PO_true,
-                        title=f"{name}, seed {args.seed}: estimate (solid) and truth (dashed)")
-        print(f"  plot: {path}")
-    if args.summary:
-        args.summary.parent.mkdir(parents=True, exist_ok=True)
-        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"  summary: {args.summary}")
-    if args.meshcat and sys.stdin.isatty():
-        input("Meshcat is still serving; press Enter to quit. ")
-    return 0
+    log = result.log
+    return _finish(args, summary, result.html_path, result.estimate, None,
+                   log.contact_link_names, log.t, log.X_PO_true,
+                   f"{name}, seed {args.seed}: estimate (solid) and truth (dashed)")
 
 
 def _replay(args) -> int:
@@ -68,7 +55,6 @@ def _replay(args) -> int:
     from drake_inhand.logs.open_log import open_log
     from drake_inhand.logs.trajectory_files import write_csv, write_tum
     from drake_inhand.model_plant import EstimatorModel
-    from drake_inhand.plots import plot_run
     from drake_inhand.replay import prepare_log, run_replay
     from drake_inhand.scenario import load_scenario, resolve_scenario_path
     from drake_inhand.visualize import start_meshcat
@@ -116,17 +102,27 @@ def _replay(args) -> int:
                          result.link_names, estimate.in_contact, estimate.forces,
                          estimate.force_sigmas)
         print(f"  CSV: {path}")
-    if result.html_path:
-        print(f"  recording: {result.html_path}")
+    log = prepared.log
+    truth = log.X_PO_true is not None
+    return _finish(args, summary, result.html_path, estimate, result.log_times,
+                   result.link_names, log.t if truth else None, log.X_PO_true,
+                   f"replay of {args.log.name}: estimate"
+                   + (" (solid) and truth (dashed)" if truth else ""))
+
+
+def _finish(args, summary: dict, html_path, estimate, t, link_names, truth_t, X_PO_true,
+            title: str) -> int:
+    """What simulate and replay share at the end: recording, plot, summary, live view.
+    ``t``: the estimates' times on the log's clock (None: the estimate's own)."""
+    from drake_inhand.plots import plot_run
+
+    if html_path:
+        print(f"  recording: {html_path}")
     if args.plot:
-        log = prepared.log
-        truth = log.X_PO_true is not None
-        path = plot_run(args.plot, result.log_times, estimate.X_PO, estimate.P_pose,
-                        estimate.diagnostics["num_contacts"], estimate.forces,
-                        result.link_names, truth_t=log.t if truth else None,
-                        X_PO_true=log.X_PO_true,
-                        title=f"replay of {args.log.name}: estimate"
-                              + (" (solid) and truth (dashed)" if truth else ""))
+        path = plot_run(args.plot, estimate.t if t is None else t, estimate.X_PO,
+                        estimate.P_pose,
+                        estimate.diagnostics["num_contacts"], estimate.forces, link_names,
+                        truth_t=truth_t, X_PO_true=X_PO_true, title=title)
         print(f"  plot: {path}")
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)

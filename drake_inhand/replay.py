@@ -8,12 +8,10 @@ torques, velocities, bad samples) and what could not be used is said, with count
 from __future__ import annotations
 
 import dataclasses as dc
-import time
 from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_inhand.logs.joint_log import JointLog
@@ -21,7 +19,7 @@ from drake_inhand.logs.joint_map import JointMap, map_to_model
 from drake_inhand.replay_source import LogReplaySource
 from drake_inhand.scenario import Scenario
 from drake_inhand.sensors import STAMP_TOLERANCE
-from drake_inhand.simulate import PROGRESS_CHUNK_S, EstimateLog, progress_bar
+from drake_inhand.simulate import EstimateLog, run_diagram
 from drake_inhand.simulation import add_estimator
 
 
@@ -163,31 +161,15 @@ def run_replay(name: str, scenario: Scenario, prepared: PreparedLog, *, meshcat=
                html: Path | None = None, realtime_rate: float = 0.0,
                progress: bool = True) -> ReplayResult:
     """Runs the replay diagram over the whole log and collects the estimates."""
-    from drake_inhand.visualize import frame_camera, write_recording
-
     replay = build_replay(scenario, prepared, meshcat)
-    if meshcat is not None:
-        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue(),
-                     scenario.camera.position_P, scenario.camera.target_P)
-        if html is not None:
-            replay.visualizer.StartRecording()
-    simulator = Simulator(replay.diagram)
-    simulator.set_target_realtime_rate(realtime_rate)
-    simulator.Initialize()
     duration = replay.source.duration
-    bar = progress_bar(duration, name, progress, unit="log s")
-    wall_start = time.perf_counter()
     # Just past the estimator's first tick at or after the last sample, which takes it.
     period = scenario.estimator.period
     end = period * np.ceil((duration - STAMP_TOLERANCE) / period) + STAMP_TOLERANCE
-    for k in range(1, int(np.ceil(end / PROGRESS_CHUNK_S)) + 1):
-        simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, end))
-        if bar is not None:
-            bar.update(min(simulator.get_context().get_time(), duration) - bar.n)
-    wall_time = time.perf_counter() - wall_start
-    if bar is not None:
-        bar.close()
-    html_path = write_recording(meshcat, replay.visualizer, html) if html is not None else None
+    simulator, wall_time, html_path = run_diagram(
+        replay.diagram, scenario, end, duration, name, meshcat=meshcat,
+        visualizer=replay.visualizer, html=html, realtime_rate=realtime_rate,
+        progress=progress, unit="log s")
     estimate = EstimateLog.from_loggers(replay.loggers, simulator.get_context(),
                                         replay.estimator)
     return ReplayResult(name, prepared, estimate, wall_time, replay.source.start_time,

@@ -62,28 +62,11 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     if duration <= 0:
         raise ValueError(f"duration must be positive, got {duration} s")
     sim = build_simulation(scenario, seed=seed, meshcat=meshcat, where=where)
-    if meshcat is not None:
-        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue(),
-                     scenario.camera.position_P, scenario.camera.target_P)
-        if html is not None:
-            sim.visualizer.StartRecording()
-    simulator = Simulator(sim.diagram)
-    simulator.set_target_realtime_rate(realtime_rate)
-    simulator.Initialize()
-    wall_start = time.perf_counter()
-    bar = progress_bar(duration, name, progress)
-    steps = int(np.ceil(duration / PROGRESS_CHUNK_S))
-    for k in range(1, steps + 1):
-        simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, duration))
-        if bar is not None:
-            bar.update(simulator.get_context().get_time() - bar.n)
     # Just past the end: the updates due at `duration` run, so the estimator takes the last
     # sample (stamped `duration`) as a replay of the log does.
-    simulator.AdvanceTo(duration + STAMP_TOLERANCE)
-    if bar is not None:
-        bar.close()
-    wall_time = time.perf_counter() - wall_start
-    html_path = write_recording(meshcat, sim.visualizer, html) if html is not None else None
+    simulator, wall_time, html_path = run_diagram(
+        sim.diagram, scenario, duration + STAMP_TOLERANCE, duration, name, meshcat=meshcat,
+        visualizer=sim.visualizer, html=html, realtime_rate=realtime_rate, progress=progress)
     context = simulator.get_context()
     estimate = None
     if sim.estimator is not None:
@@ -92,6 +75,35 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
                             collect_log(sim, context, name, seed),
                             manipulation_start(scenario), html_path, estimate,
                             scenario.object.symmetry_axis_O or None)
+
+
+def run_diagram(diagram, scenario: Scenario, end: float, shown: float, name: str, *,
+                meshcat=None, visualizer=None, html: Path | None = None,
+                realtime_rate: float = 0.0, progress: bool = True, unit: str = "sim s"):
+    """Runs ``diagram`` to ``end`` (s) in chunks, the progress bar over ``shown`` seconds,
+    with the scenario's camera on ``meshcat`` and a recording to ``html`` if given.
+
+    Returns (simulator, wall time of the run in s, the recording's path or None).
+    """
+    if meshcat is not None:
+        frame_camera(meshcat, scenario.hand.X_WP.GetDeterministicValue(),
+                     scenario.camera.position_P, scenario.camera.target_P)
+        if html is not None:
+            visualizer.StartRecording()
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+    bar = progress_bar(shown, name, progress, unit)
+    wall_start = time.perf_counter()
+    for k in range(1, int(np.ceil(end / PROGRESS_CHUNK_S)) + 1):
+        simulator.AdvanceTo(min(k * PROGRESS_CHUNK_S, end))
+        if bar is not None:
+            bar.update(min(simulator.get_context().get_time(), shown) - bar.n)
+    wall_time = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    html_path = write_recording(meshcat, visualizer, html) if html is not None else None
+    return simulator, wall_time, html_path
 
 
 def manipulation_start(scenario: Scenario) -> float:
