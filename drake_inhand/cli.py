@@ -194,7 +194,15 @@ def make_parser() -> argparse.ArgumentParser:
         "evaluate", help="every scenario over seeds with the estimator; prints the median table",
         add_help=False)
     evaluate.set_defaults(run=_evaluate)
+    bench = commands.add_parser(
+        "bench", help="accuracy, consistency, contacts, speed and sensor faults over seeds; "
+        "writes bench.json and the README's tables", add_help=False)
+    bench.set_defaults(run=_bench)
     return parser
+
+
+# Subcommands that parse their own arguments.
+_PASS_THROUGH = ("evaluate", "bench")
 
 
 def _evaluate(args) -> int:
@@ -203,9 +211,15 @@ def _evaluate(args) -> int:
     return evaluate_main(args.rest)
 
 
+def _bench(args) -> int:
+    from drake_inhand.bench import main as bench_main
+
+    return bench_main(args.rest)
+
+
 def main(argv: list[str] | None = None) -> int:
     args, rest = make_parser().parse_known_args(argv)
-    if args.command != "evaluate" and rest:
+    if args.command not in _PASS_THROUGH and rest:
         make_parser().error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
     from drake_inhand.scenario import ScenarioError

@@ -146,23 +146,50 @@ def chi2_gate(dof: int, probability: float = 0.999) -> float:
     return float(scipy.stats.chi2.ppf(probability, dof))
 
 
-def augment(P: np.ndarray, Q_c: np.ndarray, P_new: np.ndarray,
-            Q_c_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Append new state entries (a new contact), uncorrelated with the old ones.
+def augment(P: np.ndarray, Q_c: np.ndarray, P_new: np.ndarray, Q_c_new: np.ndarray,
+            G: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Append new state entries (a new contact) x_new = G x + w, w ~ N(0, P_new).
+
+    A new entry computed from the current estimate (a contact anchored where the estimated
+    object meets the finger) inherits the estimate's error; leaving out that correlation
+    makes the filter believe it has a landmark it does not have (SLAM's landmark
+    initialisation).
 
     Parameters
     ----------
     P, Q_c : numpy.ndarray (n, n)
         Covariance and process-noise density (per second) of the current state.
     P_new, Q_c_new : numpy.ndarray (m, m)
-        Initial covariance and process-noise density of the new entries.
+        Covariance of the new entries' own error w and their process-noise density.
+    G : numpy.ndarray (m, n), optional
+        Sensitivity of the new entries to the current state's error; None: uncorrelated.
 
     Returns
     -------
     P, Q_c : numpy.ndarray (n + m, n + m)
-        Block diagonal ``[[P, 0], [0, P_new]]`` and likewise for Q_c.
+        ``[[P, P Gᵀ], [G P, G P Gᵀ + P_new]]``, and ``Q_c`` block diagonal.
     """
-    return scipy.linalg.block_diag(P, P_new), scipy.linalg.block_diag(Q_c, Q_c_new)
+    P_out = scipy.linalg.block_diag(P, P_new)
+    if G is not None:
+        n = P.shape[0]
+        GP = G @ P
+        P_out[n:, :n], P_out[:n, n:] = GP, GP.T
+        P_out[n:, n:] += _symmetrise(GP @ G.T)
+    return P_out, scipy.linalg.block_diag(Q_c, Q_c_new)
+
+
+def reinitialise(P: np.ndarray, indices, P_block: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """P after the entries ``indices`` are set anew to G x + w (w ~ N(0, P_block)), as
+    ``augment`` would set them; G (len(indices), n) must be zero in the columns ``indices``.
+    """
+    indices = np.asarray(indices)
+    if np.any(G[:, indices]):
+        raise ValueError("reinitialise: G must not depend on the entries it resets")
+    GP = G @ P
+    P = P.copy()
+    P[indices, :], P[:, indices] = GP, GP.T
+    P[np.ix_(indices, indices)] = _symmetrise(GP @ G.T) + P_block
+    return P
 
 
 def remove(P: np.ndarray, Q_c: np.ndarray, indices) -> tuple[np.ndarray, np.ndarray]:

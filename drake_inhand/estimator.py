@@ -137,7 +137,8 @@ class InHandPoseEstimator(LeafSystem):
     def get_estimated_pose_output_port(self):
         return self._pose_port
 
-    def _filter_state(self, context) -> FilterState:
+    def filter_state(self, context) -> FilterState:
+        """The whole filter state in ``context`` (the estimator's own), to read, not write."""
         return context.get_abstract_state(self._state_index).get_value()
 
     def SetStateEstimateAndCovariance(self, context, X_PO: RigidTransform, P: np.ndarray):
@@ -146,11 +147,11 @@ class InHandPoseEstimator(LeafSystem):
         context.get_mutable_abstract_state(self._state_index).set_value(state)
 
     def GetStateEstimate(self, context) -> RigidTransform:
-        return self._filter_state(context).X_PO
+        return self.filter_state(context).X_PO
 
     def GetStateCovariance(self, context) -> np.ndarray:
         """The full error-state covariance (6 + 3n square)."""
-        return self._filter_state(context).P.copy()
+        return self.filter_state(context).P.copy()
 
     # -- events -------------------------------------------------------------------------
     def _initialize(self, context, state):
@@ -171,16 +172,16 @@ class InHandPoseEstimator(LeafSystem):
 
     # -- outputs ------------------------------------------------------------------------
     def _calc_pose(self, context, output):
-        output.set_value(self._filter_state(context).X_PO)
+        output.set_value(self.filter_state(context).X_PO)
 
     def _calc_pose_matrix(self, context, output):
-        output.SetFromVector(self._filter_state(context).X_PO.GetAsMatrix4().ravel())
+        output.SetFromVector(self.filter_state(context).X_PO.GetAsMatrix4().ravel())
 
     def _calc_covariance(self, context, output):
-        output.SetFromVector(self._filter_state(context).P[:6, :6].ravel())
+        output.SetFromVector(self.filter_state(context).P[:6, :6].ravel())
 
     def _calc_contacts(self, context, output):
-        state = self._filter_state(context)
+        state = self.filter_state(context)
         estimates = []
         for i, contact in enumerate(state.contacts):
             estimates.append(ContactEstimate(
@@ -192,12 +193,12 @@ class InHandPoseEstimator(LeafSystem):
 
     def _calc_in_contact(self, context, output):
         touching = np.zeros(len(self._link_names))
-        for contact in self._filter_state(context).contacts:
+        for contact in self.filter_state(context).contacts:
             touching[contact.link] = 1.0
         output.SetFromVector(touching)
 
     def _per_link_forces(self, context, sigmas: bool) -> np.ndarray:
-        state = self._filter_state(context)
+        state = self.filter_state(context)
         values = np.zeros(len(self._link_names))
         for i, contact in enumerate(state.contacts):
             values[contact.link] = self._force_sigma(state, i) if sigmas else contact.force
@@ -217,11 +218,11 @@ class InHandPoseEstimator(LeafSystem):
         output.SetFromVector(self._per_link_forces(context, sigmas=True))
 
     def _calc_diagnostics(self, context, output):
-        state = self._filter_state(context)
+        state = self.filter_state(context)
         output.set_value(EstimatorDiagnostics(
             **{name: getattr(state, name) for name in DIAGNOSTICS},
             recent_events=list(state.recent_events)))
 
     def _calc_diagnostics_vector(self, context, output):
-        state = self._filter_state(context)
+        state = self.filter_state(context)
         output.SetFromVector([getattr(state, name) for name in DIAGNOSTICS])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses as dc
 import json
 import multiprocessing
 import os
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_inhand.scenario import load_scenario, scenario_names
+from drake_inhand.scenario import load_scenario, scenario_names, validate_scenario
 
 # The paper's results (Pfanne & Chalon, Exp. 1-3): final error in mm and degrees.
 PAPER = {
@@ -45,36 +46,62 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_one(job: tuple) -> dict:
-    """Simulates one (scenario, seed) with the estimator; returns its summary."""
+@dc.dataclass(frozen=True)
+class RunJob:
+    """One simulated run of a multi-seed evaluation or of the bench."""
+
+    scenario: str
+    seed: int
+    period: float | None = None  # estimator period (s); None: the scenario's
+    log_dir: str | None = None  # also save the native log there
+    faults: dict = dc.field(default_factory=dict)  # SensorFaults fields to set
+    # EstimatorConfig fields multiplied by a factor (the bench's calibration).
+    estimator_scales: dict = dc.field(default_factory=dict)
+    duration: float | None = None  # None: the scenario's
+    label: str = ""  # the bench's case name
+
+
+def run_one(job: RunJob) -> dict:
+    """Simulates one job with the estimator; returns its summary."""
     from drake_inhand.logs.native import save_native_log
     from drake_inhand.simulate import run_simulation
 
-    name, seed, period, log_dir = job
-    _, scenario = load_scenario(name)
+    _, scenario = load_scenario(job.scenario)
     scenario = copy.deepcopy(scenario)
     scenario.vision.sample_from_seed = True
-    if period is not None:
-        scenario.estimator.period = period
-    result = run_simulation(name, scenario, seed=seed, progress=False)
-    if log_dir is not None:
-        save_native_log(Path(log_dir) / f"{name}_seed{seed}.npz", result.log)
-    return result.summary()
+    if job.period is not None:
+        scenario.estimator.period = job.period
+    for field, value in job.faults.items():
+        setattr(scenario.sensor.faults, field, value)
+    for field, factor in job.estimator_scales.items():
+        setattr(scenario.estimator, field, getattr(scenario.estimator, field) * factor)
+    validate_scenario(scenario, f"{job.scenario} ({job.label or 'evaluate'})")
+    result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
+                            progress=False)
+    if job.log_dir is not None:
+        save_native_log(Path(job.log_dir) / f"{job.scenario}_seed{job.seed}.npz", result.log)
+    return result.summary() | {"case": job.label}
 
 
-def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True) -> list:
-    work = [(name, seed, period, log_dir) for name in names for seed in seeds]
-    jobs = jobs or os.cpu_count() or 1
-    if log_dir is not None:
-        Path(log_dir).mkdir(parents=True, exist_ok=True)
-    # Workers are forked: each builds its own diagrams, nothing Drake is shared.
-    with multiprocessing.get_context("fork").Pool(jobs) as pool:
-        results = pool.imap(run_one, work)
+def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> list:
+    """run_one over ``jobs`` in forked processes (each builds its own diagrams; nothing
+    Drake is shared), in job order."""
+    processes = max(1, min(processes or os.cpu_count() or 1, len(jobs)))
+    with multiprocessing.get_context("fork").Pool(processes) as pool:
+        results = pool.imap(run_one, jobs)
         if progress:
             from tqdm import tqdm
 
-            results = tqdm(results, total=len(work), desc="evaluate", unit="run")
+            results = tqdm(results, total=len(jobs), desc=desc, unit="run")
         return list(results)
+
+
+def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True) -> list:
+    if log_dir is not None:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+    work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir))
+            for name in names for seed in seeds]
+    return run_all(work, processes=jobs, progress=progress)
 
 
 def median_table(summaries: list) -> dict:

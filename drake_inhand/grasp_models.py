@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_inhand.se3 import cross, exp_so3, renormalize
+from drake_inhand.se3 import cross, exp_so3, renormalize, skew
 
 POSE_DIM = 6  # [δp (3), δθ (3)]
 POSITION_SLICE = slice(0, 3)  # δp in the error state
@@ -313,6 +313,18 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
         start = POSE_DIM + block * i
         H[i, :, start:start + SURFACE_DIM] = tangents[i]
     return H.reshape(3 * n, -1)
+
+
+def anchor_sensitivity(R_PO: np.ndarray, p_OCo: np.ndarray, T_O: np.ndarray) -> np.ndarray:
+    """(2, 6) ∂ξ/∂δ(pose) of an anchor found where the estimated object meets a finger.
+
+    The finger point c_f is fixed in P; the anchor is c_f seen through the estimated pose.
+    If the truth is the estimate moved by δ, the true surface point under the finger lies at
+    ξ with ``R T ξ + δp − [R s]× δθ = 0`` along the surface: ``ξ = −Tᵀ Rᵀ (δp − [R s]× δθ)``.
+    With it the tangential part of the contact's position measurement says nothing about
+    the pose (``H_t [I; G] = 0``), as it should: the finger touches wherever the object is.
+    """
+    return -(R_PO @ T_O).T @ np.hstack([np.eye(3), -skew(R_PO @ p_OCo)])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -293,10 +293,11 @@ class InHandFilter:
         for i in np.flatnonzero(far):
             contact, kin = state.contacts[i], contacts[i]
             self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO))
-            block = slice(6 + self.block * i, 6 + self.block * i + 2)
-            state.P[block, :] = 0.0
-            state.P[:, block] = 0.0
-            state.P[block, block] = self.config.initial_sigma_contact_position**2 * np.eye(2)
+            start = 6 + self.block * i
+            state.P = ekf.reinitialise(
+                state.P, np.arange(start, start + 2),
+                self.config.initial_sigma_contact_position**2 * np.eye(2),
+                self.anchor_sensitivity(state, contact, state.P.shape[0]))
             slipped = True
         return slipped
 
@@ -489,13 +490,23 @@ class InHandFilter:
                 link=candidate.link, p_OCo=state.R_PO.T @ (candidate.p_PCo - state.p_PO),
                 n_O=n_O, T_O=gm.tangent_basis(n_O), p_LCf=candidate.p_LCf, force=force,
                 p_PCf=candidate.p_PCf))
+            G = np.zeros((self.block, state.P.shape[0]))
+            G[:2] = self.anchor_sensitivity(state, state.contacts[-1], state.P.shape[0])
             state.P, state.Q_c = ekf.augment(
                 state.P, state.Q_c,
                 np.diag([config.initial_sigma_contact_position**2] * 2
                         + [config.initial_sigma_force**2] * self.force_dim),
-                np.diag([config.q_contact_position] * 2 + [config.q_force] * self.force_dim))
+                np.diag([config.q_contact_position] * 2 + [config.q_force] * self.force_dim),
+                G)
             state.contacts_added += 1
             self.log_event(state, t, "added", candidate.link, weight)
+
+    @staticmethod
+    def anchor_sensitivity(state: FilterState, contact: Contact, n: int) -> np.ndarray:
+        """(2, n): the anchor's ξ as a function of the state's error (pose columns only)."""
+        G = np.zeros((2, n))
+        G[:, :6] = gm.anchor_sensitivity(state.R_PO, contact.p_OCo, contact.T_O)
+        return G
 
     def log_event(self, state: FilterState, t: float, kind: str, link: int, weight: float):
         event = ContactEvent(t, kind, self.model.link_names[link], float(weight))

@@ -86,23 +86,51 @@ def tangent_error(X_true: np.ndarray, X_est: np.ndarray) -> np.ndarray:
                            log_so3(X_true[:3, :3] @ X_est[:3, :3].T)])
 
 
+def observable_basis(X_est: np.ndarray, axis_O) -> np.ndarray:
+    """(6, k) orthonormal basis of the pose error directions that are scored: all 6, or for a
+    symmetric object the 5 left when the spin about its axis (unobservable) is projected
+    out. The spin's complement is spanned by the translations and two rotations about axes
+    normal to the symmetry axis, so each column is still a physical direction."""
+    if axis_O is None:
+        return np.eye(6)
+    a_P = X_est[:3, :3] @ axis_O
+    # Two unit axes normal to a_P: start from the coordinate axis least aligned with it.
+    u = np.cross(a_P, np.eye(3)[int(np.argmin(np.abs(a_P)))])
+    u /= np.linalg.norm(u)
+    basis = np.zeros((6, 5))
+    basis[:3, :3] = np.eye(3)
+    basis[3:, 3], basis[3:, 4] = u, np.cross(a_P, u)
+    return basis
+
+
 def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> tuple[float, int]:
-    """eᵀ P⁻¹ e and its degrees of freedom; for a symmetric object the spin about its axis
-    (unobservable) is projected out, leaving 5."""
-    error = tangent_error(X_true, X_est)
-    basis = np.eye(6)
-    if axis_O is not None:
-        a_P = X_est[:3, :3] @ axis_O
-        spin = np.concatenate([np.zeros(3), a_P])
-        # Orthonormal basis of the complement of the spin direction.
-        basis = np.linalg.svd(np.eye(6) - np.outer(spin, spin))[0][:, :5]
-    e = basis.T @ error
+    """eᵀ P⁻¹ e over the scored directions (``observable_basis``) and their number."""
+    basis = observable_basis(X_est, axis_O)
+    e = basis.T @ tangent_error(X_true, X_est)
     S = basis.T @ P_pose @ basis
     try:
         value = float(e @ np.linalg.solve(S, e))
     except np.linalg.LinAlgError:
         value = float("inf")
     return value, basis.shape[1]
+
+
+def inside_3sigma(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> bool:
+    """Whether every scored error component lies inside its own ±3σ band (the plot's bands:
+    x, y, z and the rotation components in P). For a consistent Gaussian filter this holds
+    with probability 0.9973^k: 98.4 % for k = 6, 98.7 % for k = 5."""
+    basis = observable_basis(X_est, axis_O)
+    e = basis.T @ tangent_error(X_true, X_est)
+    sigma = np.sqrt(np.maximum(np.diag(basis.T @ P_pose @ basis), 0.0))
+    return bool(np.all(np.abs(e) <= 3.0 * sigma))
+
+
+def nees_interval(dof: int, probability: float = 0.95) -> tuple[float, float]:
+    """The two-sided χ² interval holding a consistent filter's NEES with ``probability``."""
+    from scipy.stats import chi2
+
+    tail = (1.0 - probability) / 2
+    return float(chi2.ppf(tail, dof)), float(chi2.ppf(1.0 - tail, dof))
 
 
 def contact_scores(truth: np.ndarray, estimate: np.ndarray) -> dict:
@@ -129,6 +157,9 @@ def estimator_metrics(estimate_t, X_PO_est, P_pose, in_contact_est, step_times,
     summary = {
         "step_time_ms_median": 1e3 * float(np.median(step_times)),
         "step_time_ms_p95": 1e3 * float(np.percentile(step_times, 95)),
+        "contacts_median": float(np.median(np.sum(in_contact_est, axis=1))),
+        # Every pose and covariance the estimator put out is a number.
+        "estimate_finite": bool(np.isfinite(X_PO_est).all() and np.isfinite(P_pose).all()),
         **counters,
     }
     if truth_t is None or (X_PO_true is None and in_contact_true is None):
@@ -149,18 +180,30 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
     truth = X_PO_true[index]
     errors = np.array([pose_errors(a, b, axis) for a, b in zip(truth, X_PO_est, strict=True)])
     final_position, final_orientation = errors[-1]
-    nees_values = [nees(a, b, P, axis)[0] for a, b, P in zip(truth, X_PO_est, P_pose, strict=True)]
+    triples = list(zip(truth, X_PO_est, P_pose, strict=True))
+    nees_values = np.array([nees(a, b, P, axis)[0] for a, b, P in triples])
+    dof = 6 if axis is None else 5
+    low, high = nees_interval(dof)
     summary = {
         "final_position_error_mm": 1e3 * final_position,
         "final_orientation_error_deg": float(np.degrees(final_orientation)),
         "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(errors[:, 0] ** 2))),
+        "rms_orientation_error_deg": float(np.degrees(np.sqrt(np.mean(errors[:, 1] ** 2)))),
         "nees_mean": float(np.mean(nees_values)),
-        "nees_dof": 6 if axis is None else 5,
+        "nees_dof": dof,
+        "nees_in_95_fraction": float(np.mean((nees_values >= low) & (nees_values <= high))),
+        "inside_3sigma_fraction": float(np.mean([inside_3sigma(a, b, P, axis)
+                                                 for a, b, P in triples])),
     }
     if X_PO_init is not None:
         no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
         summary["no_tracking_position_error_mm"] = 1e3 * no_track_position
         summary["no_tracking_orientation_error_deg"] = float(np.degrees(no_track_orientation))
+        still = np.array([pose_errors(a, X_PO_init, axis) for a in truth])
+        summary["no_tracking_rms_position_error_mm"] = 1e3 * float(
+            np.sqrt(np.mean(still[:, 0] ** 2)))
+        summary["no_tracking_rms_orientation_error_deg"] = float(
+            np.degrees(np.sqrt(np.mean(still[:, 1] ** 2))))
     if axis is not None:
         summary["final_tilt_error_deg"] = summary["final_orientation_error_deg"]
     return summary

@@ -33,6 +33,7 @@ class SimulationResult:
     # The estimator's trajectory (EstimateLog) when it ran in the loop.
     estimate: object = None
     symmetry_axis_O: list | None = None
+    estimator_period_s: float | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -45,6 +46,7 @@ class SimulationResult:
             "seed": self.seed,
             "duration_s": self.duration_s,
             "realtime_factor": self.realtime_factor,
+            "estimator_period_s": self.estimator_period_s,
             "object_held": metrics.object_held(log.t, log.X_PO_true, log.in_contact),
             "truth": metrics.true_motion(log.t, log.X_PO_true, self.manipulation_start),
         } | ({"estimator": self.estimate.summary(log, self.symmetry_axis_O)}
@@ -74,7 +76,8 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     return SimulationResult(name, seed, duration, wall_time,
                             collect_log(sim, context, name, seed),
                             manipulation_start(scenario), html_path, estimate,
-                            scenario.object.symmetry_axis_O or None)
+                            scenario.object.symmetry_axis_O or None,
+                            scenario.estimator.period if estimate is not None else None)
 
 
 def run_diagram(diagram, scenario: Scenario, end: float, shown: float, name: str, *,

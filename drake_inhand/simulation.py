@@ -129,8 +129,9 @@ def initial_pose_covariance(scenario: Scenario) -> np.ndarray:
 
 
 def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor_outputs,
-                  torque_kind: str, sigma_v: float | None = None):
-    """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports.
+                  torque_kind: str, sigma_v: float | None = None, loggers: bool = True):
+    """The InHandPoseEstimator on its own model, fed by (q, v, tau, sample_time) ports, and
+    loggers of its outputs at its period unless ``loggers`` is False ({} then).
 
     ``sigma_v`` overrides the sensor's velocity noise (inf: no velocities, v is ignored)."""
     # Imported here: model_plant builds on this module's model helpers.
@@ -144,11 +145,13 @@ def add_estimator(builder, scenario: Scenario, X_PO_init: RigidTransform, sensor
         sigma_tau=scenario.sensor.sigma_tau, torque_kind=torque_kind))
     for name, port in zip(("q", "v", "tau", "sample_time"), sensor_outputs, strict=True):
         builder.Connect(port, estimator.GetInputPort(name))
+    if not loggers:
+        return estimator, {}
     period = scenario.estimator.period
-    loggers = {name: LogVectorOutput(estimator.GetOutputPort(name), builder, period)
-               for name in ("X_PO_matrix", "pose_covariance", "in_contact",
-                            "contact_forces", "contact_force_sigmas", "diagnostics_vector")}
-    return estimator, loggers
+    return estimator, {name: LogVectorOutput(estimator.GetOutputPort(name), builder, period)
+                       for name in ("X_PO_matrix", "pose_covariance", "in_contact",
+                                    "contact_forces", "contact_force_sigmas",
+                                    "diagnostics_vector")}
 
 
 def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,

@@ -10,6 +10,7 @@ from drake_inhand.ekf import (
     is_symmetric_positive_definite,
     nees,
     predict_covariance,
+    reinitialise,
     remove,
     update,
 )
@@ -236,6 +237,42 @@ def test_augment_places_new_block_uncorrelated_and_remove_inverts_it():
     # Starting from an empty state works too.
     P_first, _ = augment(np.zeros((0, 0)), np.zeros((0, 0)), P_new, Q_c_new)
     np.testing.assert_array_equal(P_first, P_new)
+
+
+def test_augment_with_a_sensitivity_is_the_covariance_of_g_x_plus_w():
+    """x_new = G x + w: sampled, the joint covariance is [[P, P Gᵀ], [G P, G P Gᵀ + P_w]]."""
+    rng = np.random.default_rng(6)
+    P, Q_c = random_spd(rng, 6), np.eye(6)
+    P_w, G = random_spd(rng, 2, 0.1), rng.normal(size=(2, 6))
+    P_aug, Q_aug = augment(P, Q_c, P_w, np.eye(2), G)
+    np.testing.assert_allclose(P_aug[6:, :6], G @ P, rtol=1e-12)
+    np.testing.assert_allclose(P_aug[6:, 6:], G @ P @ G.T + P_w, rtol=1e-12)
+    assert np.array_equal(P_aug, P_aug.T) and is_symmetric_positive_definite(P_aug)
+    assert not Q_aug[:6, 6:].any()
+    x = rng.multivariate_normal(np.zeros(6), P, size=200_000)
+    w = rng.multivariate_normal(np.zeros(2), P_w, size=len(x))
+    sampled = np.cov(np.hstack([x, x @ G.T + w]).T)
+    np.testing.assert_allclose(sampled, P_aug, atol=0.03 * np.abs(P_aug).max())
+
+
+def test_reinitialise_equals_remove_then_augment_and_rejects_self_dependence():
+    rng = np.random.default_rng(7)
+    P = random_spd(rng, 9)
+    P_w, G_pose = random_spd(rng, 2, 0.1), rng.normal(size=(2, 6))
+    G = np.zeros((2, 9))
+    G[:, :6] = G_pose
+    again = reinitialise(P, [6, 7], P_w, G)
+    # The same as dropping entries 6, 7 and appending them anew (then moving them back).
+    kept, _ = remove(P, np.eye(9), [6, 7])
+    G_kept = np.zeros((2, 7))
+    G_kept[:, :6] = G_pose
+    appended, _ = augment(kept, np.eye(7), P_w, np.eye(2), G_kept)
+    order = [0, 1, 2, 3, 4, 5, 7, 8, 6]
+    np.testing.assert_allclose(again, appended[np.ix_(order, order)], rtol=1e-12, atol=1e-15)
+    assert is_symmetric_positive_definite(again)
+    G[0, 6] = 1.0
+    with pytest.raises(ValueError, match="must not depend"):
+        reinitialise(P, [6, 7], P_w, G)
 
 
 def test_chi2_gate_matches_table_values():

@@ -508,3 +508,38 @@ def test_external_torque_from_actuator_matches_drake_dynamics(sign):
     # Leaving out gravity or damping gets it wrong by exactly their torques.
     without_gravity = gm.external_torque_from_actuator([reported], [0.0], [0.3], [0.7], sign)
     assert without_gravity[0] - tau_ext[0] == pytest.approx(tau_g[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# A new contact's anchor
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_anchor_sensitivity_equals_finite_differences_of_the_true_anchor(seed):
+    """The anchor is the finger point (fixed in P) seen through the pose: if the truth is the
+    estimate moved by δ, the true anchor is at ξ = Tᵀ (R_trueᵀ (c_f − p_true) − s)."""
+    rng, X_PO, contacts, _ = case(seed, "plane")
+    R, p = X_PO.rotation().matrix(), X_PO.translation()
+    for contact in contacts:
+        c_f = R @ contact.p_OCo + p
+
+        def xi(delta, contact=contact, c_f=c_f):
+            X = retract(X_PO, delta)
+            x_O = X.rotation().matrix().T @ (c_f - X.translation())
+            return contact.T_O.T @ (x_O - contact.p_OCo)
+
+        G = gm.anchor_sensitivity(R, contact.p_OCo, contact.T_O)
+        np.testing.assert_allclose(G, numerical_jacobian(xi, 6, STEP), atol=ATOL, rtol=0)
+
+
+def test_new_anchor_leaves_the_tangential_measurement_without_pose_information():
+    """H_t [I; G] = 0: where along the surface a finger touches says nothing about the pose
+    (the bug this guards against made 12 contacts on a bottle pin its axial position)."""
+    _, X_PO, contacts, _ = case(0, "plane")
+    R = X_PO.rotation().matrix()
+    H = gm.object_contact_points_jacobian(R, contacts[:1], gm.NORMAL_FORCE_DIM)
+    G = gm.anchor_sensitivity(R, contacts[0].p_OCo, contacts[0].T_O)
+    tangential = (R @ contacts[0].T_O).T @ H  # (2, 9)
+    np.testing.assert_allclose(tangential[:, :6] + tangential[:, 6:8] @ G, 0.0, atol=1e-12)
+    normal = (R @ contacts[0].n_O) @ H
+    assert np.abs(normal[:6]).max() > 0.1  # the normal still sees the pose

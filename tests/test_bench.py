@@ -1,0 +1,137 @@
+"""drake-inhand bench: its aggregates and tables, the README block, the determinism of its
+numbers, and the long run at a reduced size."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drake_inhand import bench, bench_cases
+from drake_inhand.long_run import MAX_MEMORY_GROWTH, long_run_verdict, palindrome, run_long
+
+
+def fake_run(scenario, seed, case, mm, deg=2.0, finite=True):
+    estimator = {
+        "final_position_error_mm": mm, "final_orientation_error_deg": deg,
+        "rms_position_error_mm": mm, "rms_orientation_error_deg": deg,
+        "no_tracking_position_error_mm": 10.0, "no_tracking_orientation_error_deg": 5.0,
+        "no_tracking_rms_position_error_mm": 8.0, "no_tracking_rms_orientation_error_deg": 4.0,
+        "nees_mean": 5.0, "nees_dof": 6, "nees_in_95_fraction": 0.9,
+        "inside_3sigma_fraction": 0.5 if case == "clean" else 1.0,
+        "contact_precision": 0.9, "contact_recall": 0.8, "contact_f1": 0.85,
+        "rejected_samples": 2, "rejected_updates": 1, "estimate_finite": finite,
+        "step_time_ms_median": 0.5, "step_time_ms_p95": 0.9, "contacts_median": 4.0,
+    }
+    return {"scenario": scenario, "seed": seed, "case": case, "realtime_factor": 1.5,
+            "estimator_period_s": 0.05, "estimator": estimator}
+
+
+def test_aggregate_counts_runs_beyond_no_tracking_and_non_finite_ones():
+    runs = [fake_run("power_grasp", 0, "spikes", 1.0),
+            fake_run("power_grasp", 1, "spikes", 12.0, deg=6.0),
+            fake_run("power_grasp", 2, "spikes", 3.0, finite=False)]
+    row = bench.aggregate(runs)
+    assert row["final_position_error_mm"] == 3.0
+    assert row["position_beyond_no_tracking_runs"] == 1
+    assert row["orientation_beyond_no_tracking_runs"] == 1
+    assert row["non_finite_runs"] == 1
+    assert row["rejected_samples"] == 6
+    assert row["inside_3sigma_fraction"] == 1.0
+
+
+def test_fault_cost_pairs_each_fault_run_with_the_clean_run_of_its_seed():
+    clean = [fake_run("power_grasp", s, "clean", mm) for s, mm in [(0, 1.0), (1, 5.0), (2, 2.0)]]
+    faulty = [fake_run("power_grasp", s, "gap_200ms", mm) for s, mm in [(0, 2.0), (1, 5.5)]]
+    cost = bench.paired_cost(faulty, clean)
+    assert cost["cost_position_mm"] == pytest.approx(0.75)  # median of +1.0 and +0.5
+    assert cost["cost_orientation_deg"] == 0.0
+
+
+def tiny_bench():
+    runs = [fake_run("power_grasp", s, "clean", 1.0 + s) for s in range(3)]
+    runs += [fake_run("power_grasp", s, "spikes", 2.0 + s) for s in range(2)]
+    speed = [fake_run("power_grasp", 0, "speed 0.001", 1.0)]
+    speed[0]["estimator_period_s"] = 0.001
+    return {"config": {"scenarios": ["power_grasp"], "clean_seeds": "0–2", "fault_seeds": "0–1",
+                       "fault_cases": ["spikes"], "speed_seeds": "0", "speed_periods_s": [0.001],
+                       "duration_s": None, "machine": "test"},
+            **bench.summarise(runs, speed)}
+
+
+def test_markdown_has_every_table_with_the_aggregated_numbers():
+    text = bench.format_markdown(tiny_bench())
+    assert "| power_grasp | 2.0 mm, 2.0° | 2.0 mm, 2.0° | 10.0 mm, 5.0° | 8.0 mm, 4.0° | " \
+           "22.0 mm, 7.0° → 3.0 mm, 4.0° |" in text
+    assert "| power_grasp | 50.0 % | 5.0 (6) | 90.0 % | 0.90 | 0.80 | 0.85 |" in text
+    assert "| power_grasp | spikes | 2.5 mm, 2.0° | +1.0 mm, +0.0° | 100.0 % | 0/2 / 0/2 " \
+           "| 0/2 | 4 |" in text
+    assert "| power_grasp | 1 ms | 0.50 ms | 0.90 ms | 4 | 1.50 |" in text
+    assert bench_cases.FAULT_CASES["spikes"][0] in text
+
+
+def test_readme_block_is_replaced_between_the_markers(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{bench.README_BEGIN}\nold table\n{bench.README_END}\n"
+                      "after\n")
+    bench.update_readme(readme, "new table\n")
+    assert readme.read_text() == (f"# x\n\nbefore\n{bench.README_BEGIN}\nnew table\n"
+                                  f"{bench.README_END}\nafter\n")
+    readme.write_text("no markers\n")
+    with pytest.raises(ValueError, match="no bench markers"):
+        bench.update_readme(readme, "t")
+
+
+def test_the_repository_readme_has_the_bench_block():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert text.count(bench.README_BEGIN) == 1 and text.count(bench.README_END) == 1
+    assert text.index(bench.README_BEGIN) < text.index(bench.README_END)
+
+
+def test_strip_timings_removes_only_machine_measurements():
+    value = {"a": 1, "step_time_ms_median": 2, "nested": [{"realtime_factor": 3, "b": 4}],
+             "wall_time_s": 5}
+    assert bench.strip_timings(value) == {"a": 1, "nested": [{"b": 4}]}
+
+
+def test_two_bench_runs_give_identical_numbers(tmp_path):
+    """Determinism: the same scenario, seeds and faults, twice, in worker processes."""
+    args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--fault-seeds", "0",
+            "--faults", "spikes", "drop_10pct", "--speed-seeds", "0", "--periods", "0.05",
+            "--duration", "1.0", "--jobs", "2", "--quiet"]
+    numbers = []
+    for k in range(2):
+        assert bench.main(args + ["--out", str(tmp_path / str(k))]) == 0
+        data = json.loads((tmp_path / str(k) / "bench.json").read_text())
+        numbers.append(bench.strip_timings(data))
+    assert numbers[0] == numbers[1]
+    runs = numbers[0]["runs"]
+    assert [r["case"] for r in runs] == ["clean", "spikes", "drop_10pct"]
+    # The faults did something: dropped samples leave fewer steps' worth of samples.
+    assert runs[0]["estimator"] != runs[2]["estimator"]
+    assert (tmp_path / "0" / "bench.md").read_text().startswith("Accuracy")
+
+
+def test_palindrome_plays_the_log_forwards_then_backwards_with_negated_velocities():
+    t = np.arange(4) * 0.001
+    q = np.arange(4.0)[:, None]
+    t_out, q_out, v_out, tau_out, cycle = palindrome(t, q, q + 10, q + 20, 9)
+    assert cycle == 6
+    np.testing.assert_array_equal(q_out[:, 0], [0, 1, 2, 3, 2, 1, 0, 1, 2])
+    np.testing.assert_array_equal(v_out[:, 0], [10, 11, 12, 13, -12, -11, 10, 11, 12])
+    np.testing.assert_allclose(t_out, np.arange(9) * 0.001)
+
+
+def test_long_run_at_reduced_size_keeps_p_positive_definite_and_memory_flat():
+    """The bench's --long-run 100000, at 5000 steps (two grasp/release cycles)."""
+    result = run_long(5000, grasp_duration=1.2, progress=False)
+    assert result["steps_not_spd"] == 0
+    assert result["estimate_finite"]
+    assert result["times_all_contacts_lost"] >= 2 and result["contacts_removed"] >= 8
+    assert result["max_state_dim"] <= 6 + 5 * 20
+    assert result["recent_events_kept"] <= 32
+    growth = result["memory_growth_after_first_cycle_bytes"]
+    assert growth is None or growth < MAX_MEMORY_GROWTH
+    # Timing is the bench's business; everything else in the verdict must pass here.
+    assert [f for f in long_run_verdict(result) if "cycle's step" not in f] == []

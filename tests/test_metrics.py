@@ -1,0 +1,73 @@
+"""The consistency numbers of a run: NEES over the scored directions, its χ² interval, and
+whether the truth lies inside the 3σ bands."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_inhand import metrics
+from drake_inhand.se3 import exp_so3, retract
+
+AXIS_O = np.array([0.0, 0.0, 1.0])
+
+
+def pose(seed=0):
+    rng = np.random.default_rng(seed)
+    R = exp_so3(rng.normal(size=3))
+    return RigidTransform(RotationMatrix(R), rng.normal(scale=0.05, size=3))
+
+
+@pytest.mark.parametrize("axis", [None, AXIS_O])
+def test_observable_basis_is_orthonormal_and_leaves_out_only_the_spin(axis):
+    X = pose().GetAsMatrix4()
+    B = metrics.observable_basis(X, axis)
+    k = 6 if axis is None else 5
+    np.testing.assert_allclose(B.T @ B, np.eye(k), atol=1e-12)
+    if axis is not None:
+        spin = np.concatenate([np.zeros(3), X[:3, :3] @ axis])
+        np.testing.assert_allclose(B.T @ spin, 0.0, atol=1e-12)
+
+
+def test_nees_ignores_the_spin_of_a_symmetric_object_and_counts_the_rest():
+    X_est = pose()
+    P = np.diag([1e-6] * 3 + [1e-4] * 3)
+    a_P = X_est.rotation().matrix() @ AXIS_O
+    spun = retract(X_est, np.concatenate([np.zeros(3), 0.5 * a_P]))  # 29° about the axis
+    value, dof = metrics.nees(spun.GetAsMatrix4(), X_est.GetAsMatrix4(), P, AXIS_O)
+    assert dof == 5 and value == pytest.approx(0.0, abs=1e-12)
+    assert metrics.nees(spun.GetAsMatrix4(), X_est.GetAsMatrix4(), P, None)[0] == \
+        pytest.approx(0.25 / 1e-4, rel=1e-9)
+    moved = retract(X_est, np.array([2e-3, 0, 0, 0, 0, 0]))  # 2σ along x
+    assert metrics.nees(moved.GetAsMatrix4(), X_est.GetAsMatrix4(), P, AXIS_O)[0] == \
+        pytest.approx(4.0, rel=1e-9)
+
+
+def test_inside_3sigma_needs_every_component_inside_its_band():
+    X_est = pose(1)
+    P = np.diag([1e-6] * 3 + [1e-4] * 3)  # σ: 1 mm, 0.01 rad
+    X = X_est.GetAsMatrix4()
+    inside = retract(X_est, np.array([2.9e-3, -2.9e-3, 0, 0.029, 0, 0])).GetAsMatrix4()
+    outside = retract(X_est, np.array([0, 0, 3.1e-3, 0, 0, 0])).GetAsMatrix4()
+    assert metrics.inside_3sigma(inside, X, P, None)
+    assert not metrics.inside_3sigma(outside, X, P, None)
+    assert not metrics.inside_3sigma(outside, X, P, AXIS_O)
+
+
+def test_consistent_gaussian_errors_give_the_stated_fractions():
+    """Errors drawn from P itself: NEES in the 95 % interval ~95 % of the time, and inside
+    3σ ~0.9973⁶ = 98.4 %."""
+    rng = np.random.default_rng(2)
+    X_est = pose(2)
+    A = rng.normal(size=(6, 6))
+    P = 1e-5 * (A @ A.T + 0.5 * np.eye(6))
+    low, high = metrics.nees_interval(6)
+    assert (low, high) == pytest.approx((1.2373, 14.4494), abs=1e-4)
+    errors = rng.multivariate_normal(np.zeros(6), P, size=4000)
+    truths = [retract(X_est, e).GetAsMatrix4() for e in errors]
+    X = X_est.GetAsMatrix4()
+    nees = np.array([metrics.nees(T, X, P, None)[0] for T in truths])
+    assert np.mean((nees >= low) & (nees <= high)) == pytest.approx(0.95, abs=0.012)
+    coverage = np.mean([metrics.inside_3sigma(T, X, P, None) for T in truths])
+    assert coverage == pytest.approx(0.9973**6, abs=0.006)
+    # Claiming half the spread fails both.
+    assert np.mean([metrics.inside_3sigma(T, X, P / 4, None) for T in truths]) < 0.8
