@@ -78,6 +78,7 @@ def aggregate(runs: list) -> dict:
         "contact_f1": _median(runs, "contact_f1"),
         "rejected_samples": int(sum(e["rejected_samples"] for e in est)),
         "rejected_updates": int(sum(e["rejected_updates"] for e in est)),
+        "replaced_readings": int(sum(e["replaced_readings"] for e in est)),
         "non_finite_runs": int(sum(not e["estimate_finite"] for e in est)),
         "position_beyond_no_tracking_runs": int(np.sum(final_mm > still_mm)),
         "orientation_beyond_no_tracking_runs": int(np.sum(final_deg > still_deg)),
@@ -113,6 +114,11 @@ def summarise(runs: list, speed: list) -> dict:
             if case != "clean":
                 row |= paired_cost(case_runs, clean)
             results[name][case] = row
+    fault_seeds = {r["seed"] for r in runs if r["case"] != "clean"}
+    clean_on_fault_seeds = {
+        name: aggregate([r for r in runs if r["scenario"] == name and r["case"] == "clean"
+                         and r["seed"] in fault_seeds])
+        for name in results if fault_seeds}
     timing = {}
     for r in speed:
         key = f"{r['scenario']}@{r['estimator_period_s']}"
@@ -125,7 +131,8 @@ def summarise(runs: list, speed: list) -> dict:
         "contacts_median": _median(rs, "contacts_median"),
         "realtime_factor": float(np.median([r["realtime_factor"] for r in rs])),
     } for key, rs in timing.items()}
-    return {"results": results, "speed": speed_rows}
+    return {"results": results, "clean_on_fault_seeds": clean_on_fault_seeds,
+            "speed": speed_rows}
 
 
 def _pair(mm, deg):
@@ -163,32 +170,44 @@ def format_markdown(bench: dict) -> str:
             f"| {row['nees_mean']:.1f} ({row['nees_dof']}) "
             f"| {100 * row['nees_in_95_fraction']:.1f} % | {row['contact_precision']:.2f} "
             f"| {row['contact_recall']:.2f} | {row['contact_f1']:.2f} |")
-    lines += ["", f"Sensor faults, seeds {config['fault_seeds']}: final error (median), its "
-              "cost against the clean run of the same seed (median of the differences), runs "
-              "that end further off than no tracking (position / orientation), runs with a "
-              "non-finite estimate, and samples rejected (all runs).", "",
+    lines += ["", f"Sensor faults, seeds {config['fault_seeds']} (the clean row: the same seeds "
+              "without faults): final error (median), its cost against the clean run of the "
+              "same seed (median of the differences), runs that end further off than no "
+              "tracking (position / orientation), runs with a non-finite estimate, and over "
+              "all runs the samples rejected, the updates the χ² gate rejected and the "
+              "position readings replaced as stuck.", "",
               "| scenario | fault | final | cost | inside 3σ | beyond no tracking | "
-              "non-finite | rejected samples |", "|---|---|---|---|---|---|---|---|"]
+              "non-finite | rejected samples / updates | replaced readings |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         for case, row in rows.items():
             if case == "clean":
-                continue
+                if not config["fault_cases"]:
+                    continue
+                row = bench["clean_on_fault_seeds"][name]
+                cost = "—"
+            else:
+                cost = f"{row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}°"
             n = len(row["seeds"])
             lines.append(
                 f"| {name} | {case} "
                 f"| {_pair(row['final_position_error_mm'], row['final_orientation_error_deg'])} "
-                f"| {row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}° "
-                f"| {100 * row['inside_3sigma_fraction']:.1f} % "
+                f"| {cost} | {100 * row['inside_3sigma_fraction']:.1f} % "
                 f"| {row['position_beyond_no_tracking_runs']}/{n} / "
                 f"{row['orientation_beyond_no_tracking_runs']}/{n} "
-                f"| {row['non_finite_runs']}/{n} | {row['rejected_samples']} |")
-    lines += ["", "Fault cases: " + "; ".join(
-        f"`{case}`: {cases.FAULT_CASES[case][0]}" for case in config["fault_cases"]) + ".",
-              "", f"Speed, seed {config['speed_seeds']}, one run at a time on this machine "
-              f"({config['machine']}): the estimator's step (wall time, with contact detection) "
-              "and the closed loop's real-time factor (simulation and estimator).", "",
-              "| scenario | period | step median | step p95 | contacts (median) | "
-              "real-time factor |", "|---|---|---|---|---|---|"]
+                f"| {row['non_finite_runs']}/{n} "
+                f"| {row['rejected_samples']} / {row['rejected_updates']} "
+                f"| {row['replaced_readings']} |")
+    if config["fault_cases"]:
+        lines += ["", "Fault cases: " + "; ".join(
+            f"`{case}`: {cases.FAULT_CASES[case][0]}" for case in config["fault_cases"]) + "."]
+    if bench["speed"]:
+        lines += ["", f"Speed, seed {config['speed_seeds']}, one run at a time on this machine "
+                  f"({config['machine']}): the estimator's step (wall time, with contact "
+                  "detection) and the closed loop's real-time factor (simulation and "
+                  "estimator).", "",
+                  "| scenario | period | step median | step p95 | contacts (median) | "
+                  "real-time factor |", "|---|---|---|---|---|---|"]
     for row in bench["speed"].values():
         lines.append(
             f"| {row['scenario']} | {1e3 * row['period_s']:g} ms "

@@ -5,6 +5,8 @@ Joint indices are in the Allegro model's order (0–3 index finger: abduction, p
 distal), which every scenario's grasp uses.
 """
 
+from drake_inhand.estimator_config import CALIBRATED_K
+
 # Case name -> (what it does, the SensorFaults fields it sets).
 FAULT_CASES = {
     "clean": ("the scenario's own sensor", {}),
@@ -20,17 +22,19 @@ FAULT_CASES = {
                     {"stuck_joint": 1, "stuck_time": 1.2}),
 }
 
-# The calibration multiplies every model error σ (R) by k and every process noise density
-# (Q, a variance rate) by k²: one knob for how much the models are trusted.
+# The calibration sets every model error σ (R) to k times its first estimate and every
+# process noise density (Q, a variance rate) to k² times: one knob for how much the models
+# are trusted. The defaults are the first estimates times CALIBRATED_K.
 CALIBRATED_SIGMAS = ("sigma_q_model", "sigma_tau_model", "sigma_contact_position",
                      "sigma_flat_contact_normal", "sigma_flat_contact_tangential")
 CALIBRATED_DENSITIES = ("q_translation", "q_rotation", "q_contact_position", "q_force")
 
 
 def calibration_scales(k: float) -> dict:
-    """EstimatorConfig field -> factor for the calibration's knob k."""
-    return {field: k for field in CALIBRATED_SIGMAS} | {
-        field: k * k for field in CALIBRATED_DENSITIES}
+    """EstimatorConfig field -> factor on its default for the calibration's knob k."""
+    factor = k / CALIBRATED_K
+    return {field: factor for field in CALIBRATED_SIGMAS} | {
+        field: factor * factor for field in CALIBRATED_DENSITIES}
 
 
 # Default size: reported accuracy over CLEAN_SEEDS, each fault over FAULT_SEEDS, speed at

@@ -38,6 +38,8 @@ class EstimatorDiagnostics:
     num_contacts: int = 0
     rejected_samples: int = 0
     rejected_updates: int = 0
+    # Joint position readings replaced because their velocity said they were stuck.
+    replaced_readings: int = 0
     contacts_added: int = 0
     contacts_removed: int = 0
     steps: int = 0

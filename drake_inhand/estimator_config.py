@@ -6,6 +6,13 @@ DETECTION_TORQUES = ("residual", "raw")
 CONTACT_FORCE_MODELS = ("normal", "hard_finger")
 POSITION_MODELS = ("cartesian", "at_measurement")
 
+# The model error σ's (R) and process noise densities (Q) below are first estimates of the
+# physical errors times this factor (Q times its square), from the calibration
+# `drake-inhand bench --calibrate` on seeds the results do not use: the smallest factor at
+# which the truth lies inside the 3σ bands at ≥ 97 % of the steps in every scenario
+# (README, "Calibration of Q and R"). The first estimates were over-confident.
+CALIBRATED_K = 8.0
+
 
 @dc.dataclass
 class TorqueInputConfig:
@@ -30,21 +37,21 @@ class EstimatorConfig:
     # motion model (6): squeezing a pinch is not a rotation about the pinch line.
     rotation_damping_length: float = 0.04
     # Process noise densities (variance per second) of the pose: translation (m²/s) ...
-    q_translation: float = 2.5e-5
+    q_translation: float = 2.5e-5 * CALIBRATED_K**2
     # ... and rotation (rad²/s); they stand for rolling, slipping and contact compliance.
-    q_rotation: float = 2.5e-3
+    q_rotation: float = 2.5e-3 * CALIBRATED_K**2
     # Process noise density of each contact's surface position ξ (m²/s).
-    q_contact_position: float = 2.5e-5
+    q_contact_position: float = 2.5e-5 * CALIBRATED_K**2
     # Process noise density of each contact's normal force (N²/s).
-    q_force: float = 25.0
+    q_force: float = 25.0 * CALIBRATED_K**2
     # The model errors below are stated for steps of this length (s); at shorter periods
     # their variances grow by model_error_period / period (they do not average out).
     model_error_period: float = 0.05
     # Joint position model error (rad), added in quadrature to the sensor's σ_q.
-    sigma_q_model: float = 0.004
+    sigma_q_model: float = 0.004 * CALIBRATED_K
     # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
     # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
-    sigma_tau_model: float = 1.0
+    sigma_tau_model: float = 1.0 * CALIBRATED_K
     # Contact force model: "normal" (the paper's frictionless point contact, eq. 13) or
     # "hard_finger" (a 3-D force per contact, kept inside the friction cone).
     contact_force_model: str = "hard_finger"
@@ -76,16 +83,22 @@ class EstimatorConfig:
     # mismatch, in joint space).
     position_model: str = "cartesian"
     # Contact position model error (m) at a fingertip sphere: penetration, compliance.
-    sigma_contact_position: float = 0.001
+    sigma_contact_position: float = 0.001 * CALIBRATED_K
     # ... and at a flat link face, along the normal and in the tangent plane (m).
-    sigma_flat_contact_normal: float = 0.003
-    sigma_flat_contact_tangential: float = 0.01
+    sigma_flat_contact_normal: float = 0.003 * CALIBRATED_K
+    sigma_flat_contact_tangential: float = 0.01 * CALIBRATED_K
     # NIS gate probability of the χ² test; 0 turns the gate off.
     gate_probability: float = 0.9999
     # After this many gated steps in a row the measurement is taken with an inflated R.
     max_consecutive_rejections: int = 3
     # A finger point this far (m) from its anchor along the surface has slipped: re-anchor.
     slip_distance: float = 0.02
+    # A joint whose position reading falls this far (rad) behind the integral of its
+    # velocity is taken as stuck, and its reading replaced by that integral
+    # (joint_readings.py); 0 turns the screen off. The integral is pulled towards the
+    # reading with this time constant (s).
+    stuck_reading_threshold: float = 0.1
+    stuck_reading_time_constant: float = 0.5
     torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
 
     def validate(self, where: str) -> None:
@@ -117,6 +130,10 @@ class EstimatorConfig:
         require(self.max_consecutive_rejections >= 1, "max_consecutive_rejections",
                 "must be at least 1")
         require(self.slip_distance > 0, "slip_distance", "must be positive")
+        require(self.stuck_reading_threshold >= 0, "stuck_reading_threshold",
+                "must be non-negative")
+        require(self.stuck_reading_time_constant > 0, "stuck_reading_time_constant",
+                "must be positive")
         require(self.torque_input.kind in ("", "actuator", "external"), "torque_input.kind",
                 f"must be '', 'actuator' or 'external', got '{self.torque_input.kind}'")
         require(self.torque_input.sign in (1.0, -1.0), "torque_input.sign", "must be +1 or -1")

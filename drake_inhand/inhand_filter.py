@@ -20,6 +20,7 @@ from drake_inhand import contact_detection as cd
 from drake_inhand import ekf
 from drake_inhand import grasp_models as gm
 from drake_inhand.estimator_config import EstimatorConfig
+from drake_inhand.joint_readings import screen_readings
 from drake_inhand.model_plant import EstimatorModel
 from drake_inhand.se3 import exp_so3, renormalize
 
@@ -67,6 +68,11 @@ class FilterState:
     # link: the next prediction needs exactly these.
     kinematics_prev: tuple | None = None
     v_prev: np.ndarray | None = None  # measured v of the last accepted step
+    # The screen of the position readings (joint_readings.py): dead-reckoned q, which joints'
+    # readings are suspect, and how many readings it has replaced.
+    q_dead_reckoned: np.ndarray | None = None
+    suspect_joints: np.ndarray | None = None
+    replaced_readings: int = 0
     t_prev: float | None = None
     # Stamp of the last sample offered, accepted or not: a driver that ticks faster than its
     # source offers the same sample again, which is no new information.
@@ -206,9 +212,9 @@ class InHandFilter:
         if problem:
             state.rejected_samples += 1
             return
-        q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
         dt = 0.0 if state.t_prev is None else max(t - state.t_prev, 0.0)
+        q = self.screen(state, np.asarray(q, dtype=float), v, dt)
         self.predict(state, q, v, dt)
         self.model.set_configuration(q, state.X_PO)
         tau_ext = self.external_torque(v, tau)
@@ -227,6 +233,21 @@ class InHandFilter:
         self.add_contacts(state, t, tau_ext, contacts)
         state.q_prev, state.v_prev, state.t_prev = q, v, t
         state.steps += 1
+
+    def screen(self, state: FilterState, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+        """The position readings to use: a reading that its velocity says is stuck is
+        replaced by the velocity's dead reckoning (off without velocities or threshold)."""
+        threshold = self.config.stuck_reading_threshold
+        if threshold <= 0 or not np.isfinite(self.sigma_v):
+            return q
+        if state.q_dead_reckoned is None:
+            state.q_dead_reckoned, state.suspect_joints = q.copy(), np.zeros(len(q), bool)
+            return q
+        used, state.q_dead_reckoned, state.suspect_joints = screen_readings(
+            q, v, state.v_prev, dt, state.q_dead_reckoned, state.suspect_joints, threshold,
+            self.config.stuck_reading_time_constant)
+        state.replaced_readings += int(state.suspect_joints.sum())
+        return used
 
     def kinematics(self, state: FilterState) -> list[gm.ContactKinematics]:
         """Finger points, Jacobians and object anchors of the contacts at the model's q."""

@@ -162,8 +162,8 @@ class EstimateLog:
         """The estimator keys of a run's summary against ``log`` (a NativeLog or JointLog);
         its truth, where it has any, is on the log's clock, which starts at ``start_time``."""
         last = {k: int(v[-1]) for k, v in self.diagnostics.items()
-                if k in ("rejected_samples", "rejected_updates", "contacts_added",
-                         "contacts_removed")}
+                if k in ("rejected_samples", "rejected_updates", "replaced_readings",
+                         "contacts_added", "contacts_removed")}
         return metrics.estimator_metrics(
             self.t, self.X_PO, self.P_pose, self.in_contact, self.diagnostics["step_time_s"],
             last, truth_t=log.t - start_time, X_PO_true=log.X_PO_true,

@@ -19,7 +19,8 @@ def fake_run(scenario, seed, case, mm, deg=2.0, finite=True):
         "nees_mean": 5.0, "nees_dof": 6, "nees_in_95_fraction": 0.9,
         "inside_3sigma_fraction": 0.5 if case == "clean" else 1.0,
         "contact_precision": 0.9, "contact_recall": 0.8, "contact_f1": 0.85,
-        "rejected_samples": 2, "rejected_updates": 1, "estimate_finite": finite,
+        "rejected_samples": 2, "rejected_updates": 1, "replaced_readings": 3,
+        "estimate_finite": finite,
         "step_time_ms_median": 0.5, "step_time_ms_p95": 0.9, "contacts_median": 4.0,
     }
     return {"scenario": scenario, "seed": seed, "case": case, "realtime_factor": 1.5,
@@ -63,8 +64,10 @@ def test_markdown_has_every_table_with_the_aggregated_numbers():
     assert "| power_grasp | 2.0 mm, 2.0° | 2.0 mm, 2.0° | 10.0 mm, 5.0° | 8.0 mm, 4.0° | " \
            "22.0 mm, 7.0° → 3.0 mm, 4.0° |" in text
     assert "| power_grasp | 50.0 % | 5.0 (6) | 90.0 % | 0.90 | 0.80 | 0.85 |" in text
+    assert "| power_grasp | clean | 1.5 mm, 2.0° | — | 50.0 % | 0/2 / 0/2 | 0/2 | 4 / 2 | 6 |" \
+        in text  # the clean runs of the fault seeds 0 and 1
     assert "| power_grasp | spikes | 2.5 mm, 2.0° | +1.0 mm, +0.0° | 100.0 % | 0/2 / 0/2 " \
-           "| 0/2 | 4 |" in text
+           "| 0/2 | 4 / 2 | 6 |" in text
     assert "| power_grasp | 1 ms | 0.50 ms | 0.90 ms | 4 | 1.50 |" in text
     assert bench_cases.FAULT_CASES["spikes"][0] in text
 

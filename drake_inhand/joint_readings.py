@@ -1,0 +1,38 @@
+"""Screening of joint position readings against the joint velocities: a stuck encoder.
+
+A position reading that stops while its joint's velocity says it moves is a stuck sensor
+(or a broken cable), not a still finger. Each joint keeps a dead-reckoned position: the
+integral of its velocity, pulled towards the reading with time constant τ,
+
+    q_dr ← q_dr + ½ (v + v_prev) Δt + (Δt / τ) (q − q_dr).
+
+A healthy reading stays within a few σ_q of it; one stuck while the joint turns at ω falls
+behind by ~ω τ. A joint whose reading is further than ``threshold`` from q_dr is suspect: its
+reading is replaced by q_dr (which then follows the velocity alone) until the two agree to
+half the threshold again. Plain numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def screen_readings(q: np.ndarray, v: np.ndarray, v_prev: np.ndarray, dt: float,
+                    q_dr: np.ndarray, suspect: np.ndarray, threshold: float,
+                    time_constant: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of the screen; returns (q to use, new q_dr, new suspect flags).
+
+    Parameters
+    ----------
+    q, v, v_prev : (m,) this sample's reading and velocity, and the last step's velocity.
+    dt : time since the last step (s).
+    q_dr, suspect : (m,) the screen's state after the last step.
+    threshold : rad; time_constant : τ (s).
+    """
+    gain = min(dt / time_constant, 1.0)
+    predicted = q_dr + 0.5 * (v + v_prev) * dt
+    gap = np.abs(q - predicted)
+    suspect = np.where(suspect, gap > 0.5 * threshold, gap > threshold)
+    # A trusted joint pulls its dead reckoning towards the reading; a suspect one does not.
+    q_dr = np.where(suspect, predicted, predicted + gain * (q - predicted))
+    return np.where(suspect, q_dr, q), q_dr, suspect
