@@ -26,6 +26,8 @@ from drake_inhand.se3 import exp_so3, renormalize
 
 # Contacts whose surface position moved less than this (m) keep their anchor.
 REANCHOR_DISTANCE = 1e-4
+# The reading screen judges steps up to this many periods long (a dropped sample makes two).
+SCREEN_MAX_STEPS = 1.5
 # Events kept in the state; older ones are only counted (the state must not grow).
 RECENT_EVENTS = 32
 
@@ -245,7 +247,7 @@ class InHandFilter:
             return q
         used, state.q_dead_reckoned, state.suspect_joints = screen_readings(
             q, v, state.v_prev, dt, state.q_dead_reckoned, state.suspect_joints, threshold,
-            self.config.stuck_reading_time_constant)
+            self.config.stuck_reading_time_constant, SCREEN_MAX_STEPS * self.config.period)
         state.replaced_readings += int(state.suspect_joints.sum())
         return used
 

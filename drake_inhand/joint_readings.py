@@ -9,7 +9,9 @@ integral of its velocity, pulled towards the reading with time constant τ,
 A healthy reading stays within a few σ_q of it; one stuck while the joint turns at ω falls
 behind by ~ω τ. A joint whose reading is further than ``threshold`` from q_dr is suspect: its
 reading is replaced by q_dr (which then follows the velocity alone) until the two agree to
-half the threshold again. Plain numpy.
+half the threshold again. Over a step longer than ``max_dt`` (dropped samples, a gap) the
+trapezoid of two velocities says little about the motion in between: trusted joints then
+take their readings as they are and restart the dead reckoning from them. Plain numpy.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import numpy as np
 
 def screen_readings(q: np.ndarray, v: np.ndarray, v_prev: np.ndarray, dt: float,
                     q_dr: np.ndarray, suspect: np.ndarray, threshold: float,
-                    time_constant: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    time_constant: float, max_dt: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One step of the screen; returns (q to use, new q_dr, new suspect flags).
 
     Parameters
@@ -27,10 +30,13 @@ def screen_readings(q: np.ndarray, v: np.ndarray, v_prev: np.ndarray, dt: float,
     q, v, v_prev : (m,) this sample's reading and velocity, and the last step's velocity.
     dt : time since the last step (s).
     q_dr, suspect : (m,) the screen's state after the last step.
-    threshold : rad; time_constant : τ (s).
+    threshold : rad; time_constant : τ (s); max_dt : the longest step judged (s).
     """
-    gain = min(dt / time_constant, 1.0)
     predicted = q_dr + 0.5 * (v + v_prev) * dt
+    if dt > max_dt:
+        q_dr = np.where(suspect, predicted, q)
+        return q_dr.copy(), q_dr, suspect
+    gain = min(dt / time_constant, 1.0)
     gap = np.abs(q - predicted)
     suspect = np.where(suspect, gap > 0.5 * threshold, gap > threshold)
     # A trusted joint pulls its dead reckoning towards the reading; a suspect one does not.

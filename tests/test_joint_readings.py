@@ -16,7 +16,8 @@ def run(q_true, v_true, readings, dt, sigma_q=0.002, sigma_v=0.02, seed=0):
     for k in range(1, n):
         v = v_true[k] + rng.normal(scale=sigma_v, size=m)
         q = readings[k] + rng.normal(scale=sigma_q, size=m)
-        used, q_dr, suspect = screen_readings(q, v, v_prev, dt, q_dr, suspect, THRESHOLD, TAU)
+        used, q_dr, suspect = screen_readings(q, v, v_prev, dt, q_dr, suspect, THRESHOLD,
+                                              TAU, 1.5 * dt)
         v_prev = v
         used_all.append(used)
         suspect_all.append(suspect)
@@ -47,3 +48,15 @@ def test_healthy_noisy_readings_are_never_suspect_at_1_khz_and_at_50_ms():
         v_true = np.column_stack([3 * np.cos(3 * t + p) for p in range(4)])
         used, suspect = run(q_true, v_true, q_true, dt, sigma_q=0.01, sigma_v=0.1)
         assert not suspect.any(), dt  # 5x the scenarios' noise
+
+
+def test_a_long_step_is_not_judged_and_restarts_the_dead_reckoning():
+    """After a gap, two velocities say nothing about the motion between them: a finger that
+    closed and stopped against the object must not look stuck."""
+    dt = 0.05
+    q, v, v_prev = np.array([1.0]), np.array([0.0]), np.array([3.0])  # stopped after moving
+    args = (np.array([0.2]), np.zeros(1, bool), THRESHOLD, TAU, 1.5 * dt)
+    used, q_dr, suspect = screen_readings(q, v, v_prev, 0.25, *args)
+    assert not suspect[0] and used[0] == q[0] == q_dr[0]
+    # The same step judged (were it short enough) would flag the joint.
+    assert screen_readings(q, v, v_prev, 0.25, *args[:-1], 1.0)[2][0]
