@@ -203,9 +203,9 @@ def format_markdown(bench: dict) -> str:
             f"`{case}`: {cases.FAULT_CASES[case][0]}" for case in config["fault_cases"]) + "."]
     if bench["speed"]:
         lines += ["", f"Speed, seed {config['speed_seeds']}, one run at a time on this machine "
-                  f"({config['machine']}): the estimator's step (wall time, with contact "
-                  "detection) and the closed loop's real-time factor (simulation and "
-                  "estimator).", "",
+                  f"({config['machine']}): the estimator's step over all the steps of the run "
+                  "(wall time, with contact detection) and the closed loop's real-time factor "
+                  "(simulation and estimator).", "",
                   "| scenario | period | step median | step p95 | contacts (median) | "
                   "real-time factor |", "|---|---|---|---|---|---|"]
     for row in bench["speed"].values():
