@@ -151,12 +151,9 @@ def format_markdown(bench: dict) -> str:
         paper = PAPER.get(name, {"no_tracking": (None, None), "ekf": (None, None)})
         paper_text = " → ".join("—" if mm is None else _pair(mm, deg)
                                 for mm, deg in (paper["no_tracking"], paper["ekf"]))
-        lines.append(
-            f"| {name} | {_pair(row['final_position_error_mm'], row['final_orientation_error_deg'])}"
-            f" | {_pair(row['rms_position_error_mm'], row['rms_orientation_error_deg'])}"
-            f" | {_pair(row['no_tracking_position_error_mm'], row['no_tracking_orientation_error_deg'])}"
-            f" | {_pair(row['no_tracking_rms_position_error_mm'], row['no_tracking_rms_orientation_error_deg'])}"
-            f" | {paper_text} |")
+        cells = [_pair(row[f"{kind}position_error_mm"], row[f"{kind}orientation_error_deg"])
+                 for kind in ("final_", "rms_", "no_tracking_", "no_tracking_rms_")]
+        lines.append(f"| {name} | {' | '.join(cells)} | {paper_text} |")
     lines += ["", "Consistency and contacts, same runs. Inside 3σ: steps at which every pose "
               "error component lies inside its ±3σ band (target ≥ "
               f"{100 * cases.COVERAGE_TARGET:.0f} %; a consistent Gaussian filter gives "
