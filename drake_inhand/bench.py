@@ -82,8 +82,6 @@ def aggregate(runs: list) -> dict:
         "non_finite_runs": int(sum(not e["estimate_finite"] for e in est)),
         "position_beyond_no_tracking_runs": int(np.sum(final_mm > still_mm)),
         "orientation_beyond_no_tracking_runs": int(np.sum(final_deg > still_deg)),
-        "orientation": "tilt" if "final_tilt_error_deg" in est[0] else "full",
-        "step_time_ms_median": _median(runs, "step_time_ms_median"),
     }
 
 
@@ -157,8 +155,8 @@ def format_markdown(bench: dict) -> str:
     lines += ["", "Consistency and contacts, same runs. Inside 3σ: steps at which every pose "
               "error component lies inside its ±3σ band (target ≥ "
               f"{100 * cases.COVERAGE_TARGET:.0f} %; a consistent Gaussian filter gives "
-              "98.4 %). NEES in 95 %: steps whose NEES lies in the two-sided 95 % χ² interval. "
-              "The bottle's spin is projected out (5 dof).", "",
+              "98.4 %, 98.7 % for the bottle). NEES in 95 %: steps whose NEES lies in the "
+              "two-sided 95 % χ² interval. The bottle's spin is projected out (5 dof).", "",
               "| scenario | inside 3σ | NEES mean (dof) | NEES in 95 % | contact precision | "
               "recall | F1 |", "|---|---|---|---|---|---|---|"]
     for name, row in clean.items():
@@ -167,37 +165,8 @@ def format_markdown(bench: dict) -> str:
             f"| {row['nees_mean']:.1f} ({row['nees_dof']}) "
             f"| {100 * row['nees_in_95_fraction']:.1f} % | {row['contact_precision']:.2f} "
             f"| {row['contact_recall']:.2f} | {row['contact_f1']:.2f} |")
-    lines += ["", f"Sensor faults, seeds {config['fault_seeds']} (the clean row: the same seeds "
-              "without faults): final error (median), its cost against the clean run of the "
-              "same seed (median of the differences), runs that end further off than no "
-              "tracking (position / orientation), runs with a non-finite estimate, and over "
-              "all runs the samples rejected, the updates the χ² gate rejected and the "
-              "position readings replaced as stuck.", "",
-              "| scenario | fault | final | cost | inside 3σ | beyond no tracking | "
-              "non-finite | rejected samples / updates | replaced readings |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for name, rows in results.items():
-        for case, row in rows.items():
-            if case == "clean":
-                if not config["fault_cases"]:
-                    continue
-                row = bench["clean_on_fault_seeds"][name]
-                cost = "—"
-            else:
-                cost = f"{row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}°"
-            n = len(row["seeds"])
-            lines.append(
-                f"| {name} | {case} "
-                f"| {_pair(row['final_position_error_mm'], row['final_orientation_error_deg'])} "
-                f"| {cost} | {100 * row['inside_3sigma_fraction']:.1f} % "
-                f"| {row['position_beyond_no_tracking_runs']}/{n} / "
-                f"{row['orientation_beyond_no_tracking_runs']}/{n} "
-                f"| {row['non_finite_runs']}/{n} "
-                f"| {row['rejected_samples']} / {row['rejected_updates']} "
-                f"| {row['replaced_readings']} |")
     if config["fault_cases"]:
-        lines += ["", "Fault cases: " + "; ".join(
-            f"`{case}`: {cases.FAULT_CASES[case][0]}" for case in config["fault_cases"]) + "."]
+        lines += _fault_table(bench)
     if bench["speed"]:
         lines += ["", f"Speed, seed {config['speed_seeds']}, one run at a time on this machine "
                   f"({config['machine']}): the estimator's step over all the steps of the run "
@@ -213,11 +182,52 @@ def format_markdown(bench: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def update_readme(readme: Path, tables: str) -> None:
+def _fault_table(bench: dict) -> list[str]:
+    config, results = bench["config"], bench["results"]
+    lines = ["", f"Sensor faults, seeds {config['fault_seeds']} (the clean row: the same seeds "
+              "without faults): final error (median), its cost against the clean run of the "
+              "same seed (median of the differences), runs that end further off than no "
+              "tracking (position / orientation), runs with a non-finite estimate, and over "
+              "all runs the samples rejected, the updates the χ² gate rejected and the "
+              "position readings replaced as stuck.", "",
+              "| scenario | fault | final | cost | inside 3σ | beyond no tracking | "
+              "non-finite | rejected samples / updates | replaced readings |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for name, rows in results.items():
+        for case, row in rows.items():
+            if case == "clean":
+                row = bench["clean_on_fault_seeds"][name]
+            cost = ("—" if "cost_position_mm" not in row else
+                    f"{row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}°")
+            n = len(row["seeds"])
+            lines.append(
+                f"| {name} | {case} "
+                f"| {_pair(row['final_position_error_mm'], row['final_orientation_error_deg'])} "
+                f"| {cost} | {100 * row['inside_3sigma_fraction']:.1f} % "
+                f"| {row['position_beyond_no_tracking_runs']}/{n} / "
+                f"{row['orientation_beyond_no_tracking_runs']}/{n} "
+                f"| {row['non_finite_runs']}/{n} "
+                f"| {row['rejected_samples']} / {row['rejected_updates']} "
+                f"| {row['replaced_readings']} |")
+    lines += ["", "Fault cases: " + "; ".join(
+        f"`{case}`: {cases.FAULT_CASES[case][0]}" for case in config["fault_cases"]) + "."]
+    return lines
+
+
+def check_readme(readme: Path) -> str:
+    """The README's text, if it has the bench markers once each and in order."""
+    if not readme.is_file():
+        raise ValueError(f"--readme {readme}: no such file")
     text = readme.read_text()
-    if README_BEGIN not in text or README_END not in text:
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if text.count(README_BEGIN) != 1 or text.count(README_END) != 1 or begin > end:
         raise ValueError(f"{readme}: no bench markers; expected a line '{README_BEGIN}' "
-                         f"and later a line '{README_END}'")
+                         f"and later a line '{README_END}', once each")
+    return text
+
+
+def update_readme(readme: Path, tables: str) -> None:
+    text = check_readme(readme)
     head, rest = text.split(README_BEGIN, 1)
     _, tail = rest.split(README_END, 1)
     readme.write_text(f"{head}{README_BEGIN}\n{tables}{README_END}{tail}")
@@ -345,6 +355,8 @@ def main(argv=None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
+    if args.long_run is not None and args.calibrate:
+        raise ValueError("--long-run and --calibrate are two different runs: give one")
     if args.long_run is not None:
         from drake_inhand.long_run import format_long_run, long_run_verdict, run_long
 
@@ -352,16 +364,24 @@ def main(argv=None) -> int:
         _write(args.out, "long_run", result, format_long_run(result))
         return 1 if long_run_verdict(result) else 0
     if args.calibrate:
-        seeds = parse_seeds(args.seeds or cases.CALIBRATION_SEEDS)
+        seeds = parse_seeds(args.seeds or cases.CALIBRATION_SEEDS, "--seeds")
         calibration = run_calibration(names, seeds, args.ks, processes=args.jobs,
                                       duration=args.duration, progress=not args.quiet)
         _write(args.out, "calibration", calibration, format_calibration(calibration))
         return 0
     faults = list(cases.FAULT_CASES)[1:] if args.faults is None else args.faults
-    bench = run_bench(names, parse_seeds(args.seeds or cases.CLEAN_SEEDS),
-                      parse_seeds(args.fault_seeds) if faults else [], faults,
-                      parse_seeds(args.speed_seeds) if args.periods else [], args.periods,
-                      processes=args.jobs, duration=args.duration, progress=not args.quiet)
+    clean_seeds = parse_seeds(args.seeds or cases.CLEAN_SEEDS, "--seeds")
+    fault_seeds = parse_seeds(args.fault_seeds, "--fault-seeds") if faults else []
+    if not set(fault_seeds) <= set(clean_seeds):
+        raise ValueError(f"--fault-seeds {args.fault_seeds}: each fault run is compared with "
+                         f"the clean run of its seed, so they must be among --seeds "
+                         f"{args.seeds or cases.CLEAN_SEEDS}")
+    if args.readme is not None:
+        check_readme(args.readme)  # before the hours of runs, not after
+    bench = run_bench(names, clean_seeds, fault_seeds, faults,
+                      parse_seeds(args.speed_seeds, "--speed-seeds") if args.periods else [],
+                      args.periods, processes=args.jobs, duration=args.duration,
+                      progress=not args.quiet)
     tables = format_markdown(bench)
     _write(args.out, "bench", bench, tables)
     print(f"bench took {bench['wall_time_s'] / 60:.1f} min")

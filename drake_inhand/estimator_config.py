@@ -40,6 +40,11 @@ class EstimatorConfig:
     q_translation: float = 2.5e-5 * CALIBRATED_K**2
     # ... and rotation (rad²/s); they stand for rolling, slipping and contact compliance.
     q_rotation: float = 2.5e-3 * CALIBRATED_K**2
+    # ... and of the pose while nothing touches the object (m²/s, rad²/s): it rests, and its
+    # pose in P changes only if the palm moves it unseen. Not calibrated: steps without
+    # contacts would count as covered for any width of band.
+    q_translation_without_contact: float = 2.5e-5
+    q_rotation_without_contact: float = 2.5e-3
     # Process noise density of each contact's surface position ξ (m²/s).
     q_contact_position: float = 2.5e-5 * CALIBRATED_K**2
     # Process noise density of each contact's normal force (N²/s).
@@ -108,7 +113,8 @@ class EstimatorConfig:
 
         require(0.001 <= self.period <= 0.1, "period", f"must be 1–100 ms, got {self.period} s")
         require(self.model_error_period > 0, "model_error_period", "must be positive")
-        for field in ("q_translation", "q_rotation", "q_contact_position", "q_force",
+        for field in ("q_translation", "q_rotation", "q_translation_without_contact",
+                      "q_rotation_without_contact", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
                       "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",
                       "rotation_damping_length", "release_delay", "release_torque",

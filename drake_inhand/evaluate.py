@@ -28,9 +28,9 @@ PAPER = {
 }
 
 
-def parse_seeds(text: str) -> list[int]:
-    """'0-9' or '0,3,5' or '4' -> list of seeds."""
-    expected = f"--seeds: expected non-negative seeds like 0-9 or 1,4, got '{text}'"
+def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
+    """'0-9' or '0,3,5' or '4' -> list of seeds; errors name ``flag``."""
+    expected = f"{flag}: expected non-negative seeds like 0-9 or 1,4, got '{text}'"
     seeds = []
     try:
         for part in text.split(","):

@@ -26,7 +26,8 @@ from drake_inhand.se3 import exp_so3, renormalize
 
 # Contacts whose surface position moved less than this (m) keep their anchor.
 REANCHOR_DISTANCE = 1e-4
-# The reading screen judges steps up to this many periods long (a dropped sample makes two).
+# The reading screen judges steps up to this many times the period, or the last step if the
+# source is slower than the period (a dropped sample makes a step twice as long).
 SCREEN_MAX_STEPS = 1.5
 # Events kept in the state; older ones are only counted (the state must not grow).
 RECENT_EVENTS = 32
@@ -76,6 +77,7 @@ class FilterState:
     suspect_joints: np.ndarray | None = None
     replaced_readings: int = 0
     t_prev: float | None = None
+    dt_prev: float = 0.0  # length of the last accepted step (s)
     # Stamp of the last sample offered, accepted or not: a driver that ticks faster than its
     # source offers the same sample again, which is no new information.
     t_last_sample: float | None = None
@@ -150,6 +152,8 @@ class InHandFilter:
             rho_plus=config.rho_plus, rho_minus=config.rho_minus, d_floor=config.d_floor,
             f_min=config.f_min)
         self._gates: dict[int, float] = {}
+        self.Q_free = np.diag([config.q_translation_without_contact] * 3
+                              + [config.q_rotation_without_contact] * 3)
         # BLAS threads slow the filter's small products down, up to 40x with 81 states on
         # two cores (threads woken for microseconds of work); its steps run on one thread.
         # (The libraries' own setters: threadpoolctl's limit() context costs 14 µs a step.)
@@ -233,7 +237,7 @@ class InHandFilter:
             tuple(c.link for c in state.contacts), gm.finger_points(contacts),
             gm.stacked_jacobian(contacts, self.model.num_joints))
         self.add_contacts(state, t, tau_ext, contacts)
-        state.q_prev, state.v_prev, state.t_prev = q, v, t
+        state.q_prev, state.v_prev, state.t_prev, state.dt_prev = q, v, t, dt
         state.steps += 1
 
     def screen(self, state: FilterState, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
@@ -247,7 +251,8 @@ class InHandFilter:
             return q
         used, state.q_dead_reckoned, state.suspect_joints = screen_readings(
             q, v, state.v_prev, dt, state.q_dead_reckoned, state.suspect_joints, threshold,
-            self.config.stuck_reading_time_constant, SCREEN_MAX_STEPS * self.config.period)
+            self.config.stuck_reading_time_constant,
+            SCREEN_MAX_STEPS * max(self.config.period, state.dt_prev))
         state.replaced_readings += int(state.suspect_joints.sum())
         return used
 
@@ -295,7 +300,12 @@ class InHandFilter:
                                          self.joint_displacement(state, q, v, dt),
                                          self.config.rotation_damping_length)
             state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
-        state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
+        if state.contacts:
+            state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
+        else:
+            # Nothing touches the object: it rests where it is in P (the motion model has it
+            # move with the palm), and only the small free-object noise applies.
+            state.P = ekf.predict_covariance(state.P, self.Q_free * dt)
 
     def handle_slip(self, state: FilterState, contacts) -> bool:
         """Re-anchors contacts whose finger point left its anchor along the surface.
@@ -315,7 +325,8 @@ class InHandFilter:
         far = np.einsum("ki,ki->k", tangential, tangential) > self.config.slip_distance**2
         for i in np.flatnonzero(far):
             contact, kin = state.contacts[i], contacts[i]
-            self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO))
+            if not self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO)):
+                continue
             start = 6 + self.block * i
             state.P = ekf.reinitialise(
                 state.P, np.arange(start, start + 2),
@@ -424,12 +435,13 @@ class InHandFilter:
             if step @ step > REANCHOR_DISTANCE**2:
                 self.reanchor(state, contact, contact.p_OCo + step)
 
-    def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> None:
-        """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11)."""
+    def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> bool:
+        """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11).
+        False (and the contact unchanged) where the surface query finds no point."""
         p_PQ = state.R_PO @ p_OQ + state.p_PO
         surface = self.model.nearest_surface_point(p_PQ)
         if surface is None:
-            return
+            return False
         friction_O = contact.T_O @ contact.friction
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
         contact.n_O = state.R_PO.T @ surface.n_P
@@ -443,6 +455,7 @@ class InHandFilter:
             centre, radius = sphere
             contact.p_LCf = gm.sphere_finger_point(
                 centre, radius, self.model.R_PL(contact.link).T @ surface.n_P)
+        return True
 
     def drop_contacts(self, state: FilterState, t: float, contacts, tau_ext) -> list:
         """Removes contacts whose weight (25) fell below ρ₋; returns the kinematics of the rest.

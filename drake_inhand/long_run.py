@@ -3,10 +3,15 @@
     drake-inhand bench --long-run 100000 --out out/bench
 
 A simulated grasp is replayed forwards and then backwards (the hand closes, then opens along
-the same path, the velocities negated), cycle after cycle, through
+the same path, the velocities negated; the torques are kept, so on the way back the damping
+term of τ_ext, 0.1 N·m·s/rad times v, has the wrong sign: a stress test, not physics), cycle
+after cycle, through
 ``LogReplaySource -> InHandPoseEstimator`` at 1 ms. After every step the full covariance is
 checked for symmetry and positive definiteness; the process's resident memory is read every
 ``MEMORY_EVERY`` steps, and the step time of the first and the last whole cycle are compared.
+Each cycle is a new grasp: at its start (hand open, no contacts) the estimator is given the
+"vision" estimate again, as a robot would before it grasps. Without that, the estimate left
+behind by one release drifts, and after a few cycles the fingers no longer meet it.
 """
 
 from __future__ import annotations
@@ -24,9 +29,11 @@ from drake_inhand import ekf
 from drake_inhand.replay_source import LogReplaySource
 from drake_inhand.scenario import load_scenario
 from drake_inhand.sensors import STAMP_TOLERANCE
-from drake_inhand.simulation import add_estimator
+from drake_inhand.simulation import add_estimator, initial_pose_covariance
 
 MEMORY_EVERY = 1000
+# Counts of the filter state summed over the cycles (each cycle starts a fresh state).
+COUNTERS = ("contacts_added", "contacts_removed", "rejected_samples")
 # Pass marks of the bench: resident memory may grow by this much after the first cycle
 # (bytes), and the last cycle's median step may be this much slower than the first's.
 MAX_MEMORY_GROWTH = 8 * 2**20
@@ -59,8 +66,8 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
              period: float = 0.001, seed: int = 0, progress: bool = True) -> dict:
     from drake_inhand.simulate import run_simulation
 
-    if steps < 1:
-        raise ValueError(f"--long-run: expected a positive number of steps, got {steps}")
+    if steps < 2:
+        raise ValueError(f"--long-run: expected at least 2 steps, got {steps}")
     _, scenario = load_scenario(scenario_name)
     grasp = copy.deepcopy(scenario)
     grasp.estimator.enabled = False
@@ -74,8 +81,9 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
     scenario.estimator.period = period
     builder = DiagramBuilder()
     source = builder.AddSystem(LogReplaySource(t, q, v, tau))
+    X_PO_init = RigidTransform(log.X_PO_init)
     estimator, _ = add_estimator(
-        builder, scenario, RigidTransform(log.X_PO_init),
+        builder, scenario, X_PO_init,
         [source.GetOutputPort(name) for name in ("q", "v", "tau", "sample_time")],
         log.torque_kind, loggers=False)
     diagram = builder.Build()
@@ -90,7 +98,14 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
 
         bar = tqdm(total=steps, desc="long run", unit="step")
     start = time.perf_counter()
+    totals = dict.fromkeys(COUNTERS, 0)
     for k in range(steps):
+        if k and k % cycle == 0:
+            finished = estimator.filter_state(context)
+            for name in COUNTERS:
+                totals[name] += getattr(finished, name)
+            estimator.SetStateEstimateAndCovariance(context, X_PO_init,
+                                                    initial_pose_covariance(scenario))
         simulator.AdvanceTo(t[k] + STAMP_TOLERANCE)
         state = estimator.filter_state(context)
         if not ekf.is_symmetric_positive_definite(state.P):
@@ -104,11 +119,13 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
     wall = time.perf_counter() - start
     if bar is not None:
         bar.close()
-    return summarise_long_run(state, step_times, contacts, memory, not_spd, max_dim, cycle,
-                              scenario_name, period, wall)
+    for name in COUNTERS:
+        totals[name] += getattr(state, name)
+    return summarise_long_run(state, totals, step_times, contacts, memory, not_spd, max_dim,
+                              cycle, scenario_name, period, wall)
 
 
-def summarise_long_run(state, step_times, contacts, memory, not_spd, max_dim, cycle,
+def summarise_long_run(state, totals, step_times, contacts, memory, not_spd, max_dim, cycle,
                        scenario_name, period, wall) -> dict:
     steps = len(step_times)
     whole = steps // cycle
@@ -118,7 +135,6 @@ def summarise_long_run(state, step_times, contacts, memory, not_spd, max_dim, cy
         last_ms = 1e3 * float(np.median(step_times[(whole - 1) * cycle: whole * cycle]))
     after_first = [m for k, m in memory if k >= cycle and m is not None]
     growth = (after_first[-1] - after_first[0]) if len(after_first) >= 2 else None
-    # A cycle that goes from contacts to none and back counts once each way.
     touching = contacts > 0
     return {
         "scenario": scenario_name,
@@ -127,15 +143,15 @@ def summarise_long_run(state, step_times, contacts, memory, not_spd, max_dim, cy
         "cycle_steps": cycle,
         "whole_cycles": whole,
         "wall_time_s": wall,
-        "contacts_added": int(state.contacts_added),
-        "contacts_removed": int(state.contacts_removed),
+        "contacts_added": int(totals["contacts_added"]),
+        "contacts_removed": int(totals["contacts_removed"]),
         "times_all_contacts_lost": int(np.sum(touching[:-1] & ~touching[1:])),
         "max_contacts": int(contacts.max(initial=0)),
         "max_state_dim": int(max_dim),
         "steps_not_spd": len(not_spd),
         "first_not_spd_step": not_spd[0] if not_spd else None,
         "estimate_finite": bool(np.isfinite(state.R_PO).all() and np.isfinite(state.p_PO).all()),
-        "rejected_samples": int(state.rejected_samples),
+        "rejected_samples": int(totals["rejected_samples"]),
         "recent_events_kept": len(state.recent_events),
         "memory_bytes": [[int(k), m] for k, m in memory],
         "memory_growth_after_first_cycle_bytes": growth,

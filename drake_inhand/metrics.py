@@ -87,10 +87,9 @@ def tangent_error(X_true: np.ndarray, X_est: np.ndarray) -> np.ndarray:
 
 
 def observable_basis(X_est: np.ndarray, axis_O) -> np.ndarray:
-    """(6, k) orthonormal basis of the pose error directions that are scored: all 6, or for a
-    symmetric object the 5 left when the spin about its axis (unobservable) is projected
-    out. The spin's complement is spanned by the translations and two rotations about axes
-    normal to the symmetry axis, so each column is still a physical direction."""
+    """(6, k) orthonormal basis of the scored pose error directions: all 6, or for a symmetric
+    object the 5 without the spin about its axis (unobservable): the translations and two
+    rotations about axes u, a × u normal to the estimated axis a (in P)."""
     if axis_O is None:
         return np.eye(6)
     a_P = X_est[:3, :3] @ axis_O
@@ -103,10 +102,25 @@ def observable_basis(X_est: np.ndarray, axis_O) -> np.ndarray:
     return basis
 
 
+def scored_error(X_true: np.ndarray, X_est: np.ndarray, axis_O) -> np.ndarray:
+    """The pose error in ``observable_basis`` coordinates. For a symmetric object the
+    rotation error is the swing that turns the estimated axis onto the true one (normal to
+    the estimated axis): the log of the full rotation error would mix in the spin, whatever
+    its size, and the spin is not estimated at all."""
+    if axis_O is None:
+        return tangent_error(X_true, X_est)
+    a_est, a_true = X_est[:3, :3] @ axis_O, X_true[:3, :3] @ axis_O
+    normal = np.cross(a_est, a_true)
+    angle = np.arctan2(np.linalg.norm(normal), a_est @ a_true)
+    swing = normal * (angle / np.linalg.norm(normal)) if angle > 0 else np.zeros(3)
+    error = np.concatenate([X_true[:3, 3] - X_est[:3, 3], swing])
+    return observable_basis(X_est, axis_O).T @ error
+
+
 def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> tuple[float, int]:
-    """eᵀ P⁻¹ e over the scored directions (``observable_basis``) and their number."""
+    """eᵀ P⁻¹ e over the scored directions (``scored_error``) and their number."""
     basis = observable_basis(X_est, axis_O)
-    e = basis.T @ tangent_error(X_true, X_est)
+    e = scored_error(X_true, X_est, axis_O)
     S = basis.T @ P_pose @ basis
     try:
         value = float(e @ np.linalg.solve(S, e))
@@ -116,11 +130,12 @@ def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> t
 
 
 def inside_3sigma(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> bool:
-    """Whether every scored error component lies inside its own ±3σ band (the plot's bands:
-    x, y, z and the rotation components in P). For a consistent Gaussian filter this holds
-    with probability 0.9973^k: 98.4 % for k = 6, 98.7 % for k = 5."""
+    """Whether every scored error component lies inside its own ±3σ band: x, y, z and the
+    rotations about x, y, z in P (the plot's bands), or for a symmetric object about u and
+    a × u. For a consistent Gaussian filter this holds with probability 0.9973^k: 98.4 %
+    for k = 6, 98.7 % for k = 5."""
     basis = observable_basis(X_est, axis_O)
-    e = basis.T @ tangent_error(X_true, X_est)
+    e = scored_error(X_true, X_est, axis_O)
     sigma = np.sqrt(np.maximum(np.diag(basis.T @ P_pose @ basis), 0.0))
     return bool(np.all(np.abs(e) <= 3.0 * sigma))
 

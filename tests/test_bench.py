@@ -131,7 +131,7 @@ def test_long_run_at_reduced_size_keeps_p_positive_definite_and_memory_flat():
     result = run_long(5000, grasp_duration=1.2, progress=False)
     assert result["steps_not_spd"] == 0
     assert result["estimate_finite"]
-    assert result["times_all_contacts_lost"] >= 2 and result["contacts_removed"] >= 8
+    assert result["times_all_contacts_lost"] >= 2 and result["contacts_removed"] >= 6
     assert result["max_state_dim"] <= 6 + 5 * 20
     assert result["recent_events_kept"] <= 32
     growth = result["memory_growth_after_first_cycle_bytes"]

@@ -183,3 +183,72 @@ def test_releasing_the_object_removes_every_contact_without_chatter(power_grasp)
     # No chatter: no link is added more than twice over the whole grasp and release.
     switches = np.diff(estimate.in_contact.astype(int), axis=0)
     assert (switches == 1).sum(axis=0).max() <= 2
+
+
+def filter_over_log(scenario, log, config=None, q=None, period=0.05, until=None,
+                    sigma_v=0.02, check=None):
+    """Steps a bare InHandFilter over the log's samples at ``period``; ``check(state,
+    before)`` runs after each step with the number of contacts before it."""
+    config = copy.deepcopy(scenario.estimator if config is None else config)
+    config.period = period
+    filter_ = InHandFilter(EstimatorModel(scenario), config, 0.002, sigma_v, 0.02, "actuator")
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          config)
+    q = log.q if q is None else q
+    stride = int(round(period / np.median(np.diff(log.t))))
+    for k in range(0, len(log.t) if until is None else until, stride):
+        before = state.num_contacts
+        filter_.step(state, log.t[k], q[k], log.v[k], log.tau[k])
+        if check is not None:
+            check(filter_, state, before)
+    return state
+
+
+def test_new_contacts_enter_the_covariance_correlated_with_the_pose(power_grasp,
+                                                                    power_grasp_run):
+    """A new anchor is the finger seen through the estimated pose: ξ = G δpose, so its rows
+    of P are G P_pose (grasp_models.anchor_sensitivity), for every contact as it is added."""
+    from drake_inhand import grasp_models as gm
+
+    _, scenario = power_grasp
+    checked = []
+
+    def check(filter_, state, before):
+        for i in range(before, state.num_contacts):
+            contact, start = state.contacts[i], 6 + filter_.block * i
+            G = gm.anchor_sensitivity(state.R_PO, contact.p_OCo, contact.T_O)
+            np.testing.assert_allclose(state.P[start:start + 2, :6], G @ state.P[:6, :6],
+                                       rtol=1e-9, atol=1e-15)
+            checked.append(i)
+
+    filter_over_log(scenario, power_grasp_run.log, check=check)
+    assert len(checked) >= 8
+
+
+def test_without_contacts_the_pose_covariance_grows_only_by_the_free_noise(power_grasp,
+                                                                          power_grasp_run):
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    state = filter_over_log(scenario, log, until=51)  # 0, 0.05 s: the hand is still open
+    assert state.num_contacts == 0 and state.steps == 2
+    config = scenario.estimator
+    free = np.diag([config.q_translation_without_contact] * 3
+                   + [config.q_rotation_without_contact] * 3) * 0.05
+    np.testing.assert_allclose(state.P - initial_pose_covariance(scenario), free, rtol=1e-9)
+    assert config.q_translation > 10 * config.q_translation_without_contact
+
+
+def test_a_stuck_position_reading_is_replaced_only_with_the_screen_on(power_grasp,
+                                                                     power_grasp_run):
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    q = log.q.copy()
+    stuck = log.t >= 0.3  # joint 1 (index proximal) closes from 0.2 s to 0.8 s
+    q[stuck, 1] = q[np.argmax(stuck), 1]
+    assert filter_over_log(scenario, log, q=q).replaced_readings > 0
+    assert filter_over_log(scenario, log).replaced_readings == 0
+    off = copy.deepcopy(scenario.estimator)
+    off.stuck_reading_threshold = 0.0
+    assert filter_over_log(scenario, log, config=off, q=q).replaced_readings == 0
+    # Without velocities (a log that has none) there is nothing to screen against.
+    assert filter_over_log(scenario, log, q=q, sigma_v=np.inf).replaced_readings == 0

@@ -71,3 +71,28 @@ def test_consistent_gaussian_errors_give_the_stated_fractions():
     assert coverage == pytest.approx(0.9973**6, abs=0.006)
     # Claiming half the spread fails both.
     assert np.mean([metrics.inside_3sigma(T, X, P / 4, None) for T in truths]) < 0.8
+
+
+def test_symmetric_object_scores_do_not_depend_on_the_spin():
+    """A 1σ tilt stays a 1σ tilt however far the unobserved spin has gone (the log of the
+    whole rotation error mixes the two: NEES 2.4 at a spin of 3.1 rad)."""
+    X_est = pose(3)
+    P = np.diag([1e-6] * 3 + [1e-4] * 3)
+    R_est = X_est.rotation().matrix()
+    a_P = R_est @ AXIS_O
+    u = np.cross(a_P, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    tilted = exp_so3(0.01 * u) @ R_est  # 1σ about an axis normal to a
+    for spin in (0.0, 0.5, 1.5, 2.5, 3.1):
+        R_true = tilted @ exp_so3(spin * AXIS_O)  # spin about the object's own axis
+        X_true = np.eye(4)
+        X_true[:3, :3], X_true[:3, 3] = R_true, X_est.translation()
+        value, _ = metrics.nees(X_true, X_est.GetAsMatrix4(), P, AXIS_O)
+        assert value == pytest.approx(1.0, rel=1e-6), spin
+        assert metrics.inside_3sigma(X_true, X_est.GetAsMatrix4(), P, AXIS_O)
+        # 4σ of tilt is outside, at any spin; ignoring the axis would call the spin an error.
+        R_far = exp_so3(0.04 * u) @ R_est @ exp_so3(spin * AXIS_O)
+        X_far = X_true.copy()
+        X_far[:3, :3] = R_far
+        assert not metrics.inside_3sigma(X_far, X_est.GetAsMatrix4(), P, AXIS_O)
+    assert not metrics.inside_3sigma(X_true, X_est.GetAsMatrix4(), P, None)
