@@ -99,13 +99,13 @@ def test_strip_timings_removes_only_machine_measurements():
 
 
 def test_two_bench_runs_give_identical_numbers(tmp_path):
-    """Determinism: the same scenario, seeds and faults, twice, in worker processes."""
+    """Determinism: the same scenario, seeds and faults, twice, on two and on one worker."""
     args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--fault-seeds", "0",
             "--faults", "spikes", "drop_10pct", "--speed-seeds", "0", "--periods", "0.05",
-            "--duration", "1.0", "--jobs", "2", "--quiet"]
+            "--duration", "1.0", "--quiet"]
     numbers = []
-    for k in range(2):
-        assert bench.main(args + ["--out", str(tmp_path / str(k))]) == 0
+    for k, jobs in enumerate(("2", "1")):
+        assert bench.main(args + ["--jobs", jobs, "--out", str(tmp_path / str(k))]) == 0
         data = json.loads((tmp_path / str(k) / "bench.json").read_text())
         numbers.append(bench.strip_timings(data))
     assert numbers[0] == numbers[1]
@@ -138,3 +138,23 @@ def test_long_run_at_reduced_size_keeps_p_positive_definite_and_memory_flat():
     assert growth is None or growth < MAX_MEMORY_GROWTH
     # Timing is the bench's business; everything else in the verdict must pass here.
     assert [f for f in long_run_verdict(result) if "cycle's step" not in f] == []
+
+
+def test_bench_rejects_fault_seeds_without_clean_runs_and_a_readme_without_markers(tmp_path):
+    with pytest.raises(ValueError, match="--fault-seeds 5: .* must be among --seeds 0-2"):
+        bench.main(["--seeds", "0-2", "--fault-seeds", "5", "--quiet"])
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{bench.README_END}\n{bench.README_BEGIN}\n")
+    with pytest.raises(ValueError, match="no bench markers"):
+        bench.main(["--readme", str(readme), "--quiet"])
+    with pytest.raises(ValueError, match="--speed-seeds: expected"):
+        bench.main(["--speed-seeds", "x", "--quiet"])
+
+
+def test_markdown_without_faults_or_speed_runs_has_neither_table():
+    runs = [fake_run("power_grasp", s, "clean", 1.0 + s) for s in range(3)]
+    data = tiny_bench() | bench.summarise(runs, [])
+    data["config"] = data["config"] | {"fault_cases": []}
+    text = bench.format_markdown(data)
+    assert "Sensor faults" not in text and "Speed" not in text
+    assert "| power_grasp | 2.0 mm, 2.0° |" in text
