@@ -144,6 +144,8 @@ def _print_estimator(est: dict, period: float) -> None:
           f"{est['contacts_removed']} removed; NEES mean {est['nees_mean']:.1f} "
           f"({est['nees_dof']} dof); step {est['step_time_ms_median']:.2f} ms median; "
           f"{est['rejected_samples']} samples rejected")
+    print(f"  truth inside the 3σ bands at {100 * est['inside_3sigma_fraction']:.0f} % of the "
+          f"steps; {est['replaced_readings']} position readings replaced as stuck")
 
 
 def make_parser() -> argparse.ArgumentParser:
