@@ -350,8 +350,9 @@ def main(argv=None) -> int:
     parser.add_argument("--ks", nargs="*", type=float, default=list(cases.CALIBRATION_KS),
                         help="calibration knobs k")
     parser.add_argument("--long-run", type=int, default=None, metavar="STEPS",
-                        help="run the long run of STEPS estimator steps instead "
-                        "(writes long_run.json/.md; exit status 1 if it fails)")
+                        help="run the long run of STEPS estimator steps instead (one scenario, "
+                        "default fingertip_grasp, whose --duration is one half cycle; writes "
+                        "long_run.json/.md; exit status 1 if it fails)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
@@ -360,7 +361,12 @@ def main(argv=None) -> int:
     if args.long_run is not None:
         from drake_inhand.long_run import format_long_run, long_run_verdict, run_long
 
-        result = run_long(args.long_run, progress=not args.quiet)
+        if args.scenarios is not None and len(args.scenarios) != 1:
+            raise ValueError(f"--long-run replays one scenario; --scenarios gave "
+                             f"{len(args.scenarios)}")
+        result = run_long(args.long_run, scenario_name=names[0] if args.scenarios else
+                          "fingertip_grasp", grasp_duration=args.duration,
+                          progress=not args.quiet)
         _write(args.out, "long_run", result, format_long_run(result))
         return 1 if long_run_verdict(result) else 0
     if args.calibrate:

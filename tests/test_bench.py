@@ -158,3 +158,12 @@ def test_markdown_without_faults_or_speed_runs_has_neither_table():
     text = bench.format_markdown(data)
     assert "Sensor faults" not in text and "Speed" not in text
     assert "| power_grasp | 2.0 mm, 2.0° |" in text
+
+
+def test_long_run_takes_one_scenario_and_at_least_two_steps():
+    with pytest.raises(ValueError, match="one scenario; --scenarios gave 2"):
+        bench.main(["--long-run", "100", "--scenarios", "power_grasp", "fingertip_grasp"])
+    with pytest.raises(ValueError, match="--long-run and --calibrate"):
+        bench.main(["--long-run", "100", "--calibrate"])
+    with pytest.raises(ValueError, match="at least 2 steps"):
+        run_long(1, progress=False)
