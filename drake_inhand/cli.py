@@ -148,6 +148,16 @@ def _print_estimator(est: dict, period: float) -> None:
           f"steps; {est['replaced_readings']} position readings replaced as stuck")
 
 
+def _add_view_and_output_options(command) -> None:
+    """The options simulate and replay share: the views, the plot, the summary, --quiet."""
+    command.add_argument("--meshcat", action="store_true",
+                         help="serve a live Meshcat view on 127.0.0.1 and run at real-time rate")
+    command.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
+    command.add_argument("--plot", type=Path, help="write the paper-style figure (PNG)")
+    command.add_argument("--summary", type=Path, help="write a JSON summary")
+    command.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="drake-inhand",
@@ -157,16 +167,11 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("scenario", help="a scenario name in diagrams/ or a path to a YAML file")
     sim.add_argument("--duration", type=float, default=None, help="sim time (s)")
     sim.add_argument("--seed", type=int, default=0, help="seed of sensor noise and errors")
-    sim.add_argument("--meshcat", action="store_true",
-                     help="serve a live Meshcat view on 127.0.0.1 and run at real-time rate")
-    sim.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
+    _add_view_and_output_options(sim)
     sim.add_argument("--log", type=Path, help="write the native .npz log")
-    sim.add_argument("--plot", type=Path, help="write the paper-style figure (PNG)")
-    sim.add_argument("--summary", type=Path, help="write a JSON summary")
     sim.add_argument("--no-estimator", action="store_true", help="simulate without the estimator")
     sim.add_argument("--estimator-period", type=float, default=None,
                      help="override the estimator's period (s)")
-    sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_simulate)
     replay = commands.add_parser(
         "replay", help="run the estimator on a log: native .npz, ROS bag or LCM log")
@@ -183,14 +188,9 @@ def make_parser() -> argparse.ArgumentParser:
     replay.add_argument("--torque-kind", choices=("actuator", "external"),
                         help="what the log's torques are (default: actuator for bags and LCM)")
     replay.add_argument("--period", type=float, help="override the estimator's period (s)")
-    replay.add_argument("--meshcat", action="store_true",
-                        help="serve a live Meshcat view on 127.0.0.1 at real-time rate")
-    replay.add_argument("--html", type=Path, help="write a self-contained Meshcat recording")
+    _add_view_and_output_options(replay)
     replay.add_argument("--tum", type=Path, help="write the estimated X_PO in TUM format")
     replay.add_argument("--csv", type=Path, help="write time, pose, sigma and contact forces")
-    replay.add_argument("--plot", type=Path, help="write the paper-style figure (PNG)")
-    replay.add_argument("--summary", type=Path, help="write a JSON summary")
-    replay.add_argument("--quiet", action="store_true", help="no progress bar")
     replay.set_defaults(run=_replay)
     evaluate = commands.add_parser(
         "evaluate", help="every scenario over seeds with the estimator; prints the median table",

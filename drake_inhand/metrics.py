@@ -117,16 +117,30 @@ def scored_error(X_true: np.ndarray, X_est: np.ndarray, axis_O) -> np.ndarray:
     return observable_basis(X_est, axis_O).T @ error
 
 
+def scored(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The scored error (``scored_error``) and its claimed covariance in the same basis."""
+    basis = observable_basis(X_est, axis_O)
+    return scored_error(X_true, X_est, axis_O), basis.T @ P_pose @ basis
+
+
+def nees_of(e: np.ndarray, S: np.ndarray) -> float:
+    """eᵀ S⁻¹ e; inf if S is singular."""
+    try:
+        return float(e @ np.linalg.solve(S, e))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
+def within_3sigma(e: np.ndarray, S: np.ndarray) -> bool:
+    """Whether every component of e lies inside its own ±3σ band of S."""
+    return bool(np.all(np.abs(e) <= 3.0 * np.sqrt(np.maximum(np.diag(S), 0.0))))
+
+
 def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> tuple[float, int]:
     """eᵀ P⁻¹ e over the scored directions (``scored_error``) and their number."""
-    basis = observable_basis(X_est, axis_O)
-    e = scored_error(X_true, X_est, axis_O)
-    S = basis.T @ P_pose @ basis
-    try:
-        value = float(e @ np.linalg.solve(S, e))
-    except np.linalg.LinAlgError:
-        value = float("inf")
-    return value, basis.shape[1]
+    e, S = scored(X_true, X_est, P_pose, axis_O)
+    return nees_of(e, S), len(e)
 
 
 def inside_3sigma(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> bool:
@@ -134,10 +148,7 @@ def inside_3sigma(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axi
     rotations about x, y, z in P (the plot's bands), or for a symmetric object about u and
     a × u. For a consistent Gaussian filter this holds with probability 0.9973^k: 98.4 %
     for k = 6, 98.7 % for k = 5."""
-    basis = observable_basis(X_est, axis_O)
-    e = scored_error(X_true, X_est, axis_O)
-    sigma = np.sqrt(np.maximum(np.diag(basis.T @ P_pose @ basis), 0.0))
-    return bool(np.all(np.abs(e) <= 3.0 * sigma))
+    return within_3sigma(*scored(X_true, X_est, P_pose, axis_O))
 
 
 def nees_interval(dof: int, probability: float = 0.95) -> tuple[float, float]:
@@ -195,8 +206,9 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
     truth = X_PO_true[index]
     errors = np.array([pose_errors(a, b, axis) for a, b in zip(truth, X_PO_est, strict=True)])
     final_position, final_orientation = errors[-1]
-    triples = list(zip(truth, X_PO_est, P_pose, strict=True))
-    nees_values = np.array([nees(a, b, P, axis)[0] for a, b, P in triples])
+    # Each step's error and covariance once, for both the NEES and the bands.
+    steps = [scored(a, b, P, axis) for a, b, P in zip(truth, X_PO_est, P_pose, strict=True)]
+    nees_values = np.array([nees_of(e, S) for e, S in steps])
     dof = 6 if axis is None else 5
     low, high = nees_interval(dof)
     summary = {
@@ -207,8 +219,7 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
         "nees_mean": float(np.mean(nees_values)),
         "nees_dof": dof,
         "nees_in_95_fraction": float(np.mean((nees_values >= low) & (nees_values <= high))),
-        "inside_3sigma_fraction": float(np.mean([inside_3sigma(a, b, P, axis)
-                                                 for a, b, P in triples])),
+        "inside_3sigma_fraction": float(np.mean([within_3sigma(e, S) for e, S in steps])),
     }
     if X_PO_init is not None:
         no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
