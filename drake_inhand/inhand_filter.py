@@ -26,6 +26,9 @@ from drake_inhand.se3 import exp_so3, renormalize
 
 # Contacts whose surface position moved less than this (m) keep their anchor.
 REANCHOR_DISTANCE = 1e-4
+# How far (m) off the surface a flat link's anchor is queried from (a sphere's from its centre):
+# a point on an edge projects onto either face, and the normal flipped between them each step.
+SURFACE_QUERY_LIFT = 0.005
 # The reading screen judges steps up to this many times the period, or the last step if the
 # source is slower than the period (a dropped sample makes a step twice as long).
 SCREEN_MAX_STEPS = 1.5
@@ -438,7 +441,11 @@ class InHandFilter:
     def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> bool:
         """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11).
         False (and the contact unchanged) where the surface query finds no point."""
-        p_PQ = state.R_PO @ p_OQ + state.p_PO
+        sphere = self.model.link_spheres.get(contact.link)
+        # From off the surface, an edge or corner has one nearest point and its normal
+        # points from there to the query: the normal of a sphere resting on the edge.
+        lift = SURFACE_QUERY_LIFT if sphere is None else sphere[1]
+        p_PQ = state.R_PO @ (p_OQ + lift * contact.n_O) + state.p_PO
         surface = self.model.nearest_surface_point(p_PQ)
         if surface is None:
             return False
@@ -447,7 +454,6 @@ class InHandFilter:
         contact.n_O = state.R_PO.T @ surface.n_P
         contact.T_O = gm.tangent_basis(contact.n_O)
         contact.friction = contact.T_O.T @ friction_O  # the same friction, in the new chart
-        sphere = self.model.link_spheres.get(contact.link)
         # Eq. (11) on a fingertip sphere: the point whose normal opposes the object's. A flat
         # link face has no such unique point; moving it with the estimate would let object
         # and finger point slide together, so it keeps the point found at detection.

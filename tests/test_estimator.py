@@ -252,3 +252,33 @@ def test_a_stuck_position_reading_is_replaced_only_with_the_screen_on(power_gras
     assert filter_over_log(scenario, log, config=off, q=q).replaced_readings == 0
     # Without velocities (a log that has none) there is nothing to screen against.
     assert filter_over_log(scenario, log, q=q, sigma_v=np.inf).replaced_readings == 0
+
+
+def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
+    """A sphere resting on the brush handle's edge touches it along the direction from the
+    edge to its centre. Re-anchoring queries from off the surface, so the normal stays that
+    direction; a query on the edge itself gets either face's normal, which flipped each step."""
+    from drake_inhand.inhand_filter import Contact
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
+    model.set_configuration(np.zeros(model.num_joints), state.X_PO)
+    tip = min(model.link_spheres)
+    # The handle: a 0.16 × 0.03 × 0.022 m box centred at x_O = −0.0459 m.
+    edge = np.array([-0.05, -0.015, -0.011])
+    n_O = np.array([0.0, -1.0, -1.0]) / np.sqrt(2.0)
+    contact = Contact(link=tip, p_OCo=edge.copy(), n_O=n_O.copy(), T_O=np.eye(3)[:, :2],
+                      p_LCf=np.zeros(3), force=1.0)
+    for k in range(10):
+        # The updates move the anchor a little, here just inside, nearer one face or the other.
+        inward = [0.0002, 0.0001] if k % 2 else [0.0001, 0.0002]
+        assert filter_.reanchor(state, contact, contact.p_OCo + [0.001 * (-1) ** k, *inward])
+        assert np.degrees(np.arccos(contact.n_O @ n_O)) < 1.0
+        np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
+    # On a face, the anchor is the projection and the normal the face's.
+    contact.p_OCo, contact.n_O = np.array([-0.05, 0.0, 0.0115]), np.array([0.0, 0.0, 1.0])
+    assert filter_.reanchor(state, contact, contact.p_OCo)
+    np.testing.assert_allclose(contact.n_O, [0.0, 0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
