@@ -303,7 +303,10 @@ class InHandFilter:
                                          self.joint_displacement(state, q, v, dt),
                                          self.config.rotation_damping_length)
             state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
-        if state.contacts:
+        # A step much longer than the last (samples lost) is time unseen: a finger may have
+        # touched and moved the object in it, as between steps with contacts.
+        unseen = dt > SCREEN_MAX_STEPS * max(self.config.period, state.dt_prev)
+        if state.contacts or unseen:
             state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
         else:
             # Nothing touches the object: it rests where it is in P (the motion model has it
@@ -464,7 +467,9 @@ class InHandFilter:
         return True
 
     def drop_contacts(self, state: FilterState, t: float, contacts, tau_ext) -> list:
-        """Removes contacts whose weight (25) fell below ρ₋; returns the kinematics of the rest.
+        """Removes contacts whose weight (25) fell below ρ₋, or whose finger is further from the
+        estimated object than a new contact could be (``detection_distance``: a strong force
+        keeps w above ρ₋ at any gap); returns the kinematics of the rest.
 
         A contact is also dropped when its finger's joints have carried no load for
         ``release_delay``: when the hand lets go, the motion model carries the estimated
@@ -494,7 +499,8 @@ class InHandFilter:
             # The torque's verdict must hold for a while: one noisy sample is not a release.
             released = (contact.unsupported_since is not None
                         and t - contact.unsupported_since >= self.config.release_delay)
-            if cd.should_remove(weights[i], rho_minus) or released:
+            detached = gaps[i] > self.config.detection_distance
+            if cd.should_remove(weights[i], rho_minus) or released or detached:
                 self.log_event(state, t, "removed", contact.link, weights[i])
             else:
                 keep.append(i)

@@ -282,3 +282,57 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     assert filter_.reanchor(state, contact, contact.p_OCo)
     np.testing.assert_allclose(contact.n_O, [0.0, 0.0, 1.0], atol=1e-9)
     np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
+
+
+def test_a_loaded_contact_whose_finger_left_the_object_is_removed():
+    """Eq. (25) keeps a contact whose force outweighs its gap: 3 N at 8 mm is w = 34 > ρ₋.
+    A link that far from the estimated object could not be detected as a new contact, so it
+    is dropped (a distal link added at a wrong pose kept pulling the brush for seconds)."""
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import Contact
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    config = scenario.estimator
+    filter_ = InHandFilter(model, config, 0.002, 0.02, 0.02, "actuator")
+
+    def remaining(gap):
+        state = initial_state(RigidTransform(), np.eye(6) * 1e-4, config)
+        n_O = np.array([0.0, 0.0, 1.0])
+        state.contacts = [Contact(link=3, p_OCo=np.array([-0.05, 0.0, 0.011]), n_O=n_O,
+                                  T_O=gm.tangent_basis(n_O), p_LCf=np.zeros(3), force=3.0)]
+        state.P, state.Q_c = np.eye(6 + filter_.block) * 1e-4, np.eye(6 + filter_.block)
+        J = np.zeros((3, model.num_joints))
+        J[2, :4] = 0.05  # the index finger's joints carry the load
+        contacts = gm.ContactSet([gm.ContactKinematics.trusted(
+            np.array([-0.05, 0.0, 0.011 + gap]), J, state.contacts[0].p_OCo,
+            state.contacts[0].T_O, n_O)])
+        tau_ext = np.zeros(model.num_joints)
+        tau_ext[:4] = 0.15
+        return len(filter_.drop_contacts(state, 1.0, contacts, tau_ext))
+
+    assert config.detection_distance < 0.008
+    assert cd.contact_weight(3.0, 0.008, config.d_floor) > config.rho_minus
+    assert remaining(0.001) == 1
+    assert remaining(0.008) == 0
+
+
+def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_grasp,
+                                                                          power_grasp_run):
+    """While nothing touches the object only the free-object noise applies, but a step
+    over lost samples is unseen time: a finger may have moved the object in it."""
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    config = scenario.estimator
+    filter_ = InHandFilter(EstimatorModel(scenario), config, 0.002, 0.02, 0.02, "actuator")
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          config)
+    for t in (0.0, 0.05, 0.2):  # 150 ms lost while the hand is still open
+        k = int(np.argmin(np.abs(log.t - t)))
+        filter_.step(state, log.t[k], log.q[k], log.v[k], log.tau[k])
+    assert state.num_contacts == 0 and state.steps == 3
+    free = np.diag([config.q_translation_without_contact] * 3
+                   + [config.q_rotation_without_contact] * 3)
+    contact = np.diag([config.q_translation] * 3 + [config.q_rotation] * 3)
+    np.testing.assert_allclose(state.P - initial_pose_covariance(scenario),
+                               free * 0.05 + contact * 0.15, rtol=1e-9)
