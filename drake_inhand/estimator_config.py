@@ -78,7 +78,8 @@ class EstimatorConfig:
     # over them) for release_delay (s) is dropped too: the finger has let go.
     release_torque: float = 0.08
     release_delay: float = 0.1
-    # Only links closer than this to the estimated object are candidates (m).
+    # Only links closer than this to the estimated object are candidates (m); a contact
+    # whose finger is further than this from it is dropped.
     detection_distance: float = 0.005
     # Torque signal for detection: "residual" (τ − ĥ_τ(y), what existing contacts leave
     # unexplained) or "raw" (the paper's τ).
