@@ -91,12 +91,22 @@ def paired_cost(case_runs: list, clean_runs: list) -> dict:
     pairs = [(r["estimator"], clean[r["seed"]]) for r in case_runs if r["seed"] in clean]
     if not pairs:
         return {}
+    def diverged(a, b, error, still, sigma):
+        # Further off than both no tracking and the clean run by more than its own 3σ.
+        return a[error] > max(a[still], b[error]) + 3.0 * a[sigma]
+
     return {
         "cost_position_mm": float(np.median([a["final_position_error_mm"]
                                              - b["final_position_error_mm"] for a, b in pairs])),
         "cost_orientation_deg": float(np.median(
             [a["final_orientation_error_deg"] - b["final_orientation_error_deg"]
              for a, b in pairs])),
+        "position_diverged_runs": int(sum(diverged(
+            a, b, "final_position_error_mm", "no_tracking_position_error_mm",
+            "final_position_sigma_mm") for a, b in pairs)),
+        "orientation_diverged_runs": int(sum(diverged(
+            a, b, "final_orientation_error_deg", "no_tracking_orientation_error_deg",
+            "final_orientation_sigma_deg") for a, b in pairs)),
     }
 
 
@@ -187,26 +197,31 @@ def _fault_table(bench: dict) -> list[str]:
     lines = ["", f"Sensor faults, seeds {config['fault_seeds']} (the clean row: the same seeds "
               "without faults): final error (median), its cost against the clean run of the "
               "same seed (median of the differences), runs that end further off than no "
-              "tracking (position / orientation), runs with a non-finite estimate, and over "
-              "all runs the samples rejected, the updates the χ² gate rejected and the "
-              "position readings replaced as stuck.", "",
+              "tracking (position / orientation), runs that end further off than both no "
+              "tracking and their clean run by more than the filter's own final 3σ along "
+              "that error (diverged), runs with a non-finite estimate, and over all runs the "
+              "samples rejected, the updates the χ² gate rejected and the position readings "
+              "replaced as stuck.", "",
               "| scenario | fault | final | cost | inside 3σ | beyond no tracking | "
-              "non-finite | rejected samples / updates | replaced readings |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "diverged | non-finite | rejected samples / updates | replaced readings |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         for case, row in rows.items():
             if case == "clean":
                 row = bench["clean_on_fault_seeds"][name]
-            cost = ("—" if "cost_position_mm" not in row else
-                    f"{row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}°")
             n = len(row["seeds"])
+            paired = "cost_position_mm" in row
+            cost = ("—" if not paired else
+                    f"{row['cost_position_mm']:+.1f} mm, {row['cost_orientation_deg']:+.1f}°")
+            diverged = ("—" if not paired else f"{row['position_diverged_runs']}/{n} / "
+                        f"{row['orientation_diverged_runs']}/{n}")
             lines.append(
                 f"| {name} | {case} "
                 f"| {_pair(row['final_position_error_mm'], row['final_orientation_error_deg'])} "
                 f"| {cost} | {100 * row['inside_3sigma_fraction']:.1f} % "
                 f"| {row['position_beyond_no_tracking_runs']}/{n} / "
                 f"{row['orientation_beyond_no_tracking_runs']}/{n} "
-                f"| {row['non_finite_runs']}/{n} "
+                f"| {diverged} | {row['non_finite_runs']}/{n} "
                 f"| {row['rejected_samples']} / {row['rejected_updates']} "
                 f"| {row['replaced_readings']} |")
     lines += ["", "Fault cases: " + "; ".join(

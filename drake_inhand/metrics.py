@@ -137,6 +137,14 @@ def within_3sigma(e: np.ndarray, S: np.ndarray) -> bool:
     return bool(np.all(np.abs(e) <= 3.0 * np.sqrt(np.maximum(np.diag(S), 0.0))))
 
 
+def sigma_along(e: np.ndarray, S: np.ndarray) -> float:
+    """The 1σ of S along e's direction (its largest σ if e is zero)."""
+    norm = float(np.linalg.norm(e))
+    if norm == 0.0:
+        return float(np.sqrt(max(np.linalg.eigvalsh(S)[-1], 0.0)))
+    return float(np.sqrt(max(e @ S @ e, 0.0)) / norm)
+
+
 def nees(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axis_O) -> tuple[float, int]:
     """eᵀ P⁻¹ e over the scored directions (``scored_error``) and their number."""
     e, S = scored(X_true, X_est, P_pose, axis_O)
@@ -211,9 +219,14 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
     nees_values = np.array([nees_of(e, S) for e, S in steps])
     dof = 6 if axis is None else 5
     low, high = nees_interval(dof)
+    e_final, S_final = steps[-1]
     summary = {
         "final_position_error_mm": 1e3 * final_position,
         "final_orientation_error_deg": float(np.degrees(final_orientation)),
+        # The filter's own 1σ along its final position and rotation errors.
+        "final_position_sigma_mm": 1e3 * sigma_along(e_final[:3], S_final[:3, :3]),
+        "final_orientation_sigma_deg": float(np.degrees(
+            sigma_along(e_final[3:], S_final[3:, 3:]))),
         "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(errors[:, 0] ** 2))),
         "rms_orientation_error_deg": float(np.degrees(np.sqrt(np.mean(errors[:, 1] ** 2)))),
         "nees_mean": float(np.mean(nees_values)),

@@ -10,9 +10,10 @@ from drake_inhand import bench, bench_cases
 from drake_inhand.long_run import MAX_MEMORY_GROWTH, long_run_verdict, palindrome, run_long
 
 
-def fake_run(scenario, seed, case, mm, deg=2.0, finite=True):
+def fake_run(scenario, seed, case, mm, deg=2.0, finite=True, sigma_mm=1.0, sigma_deg=1.0):
     estimator = {
         "final_position_error_mm": mm, "final_orientation_error_deg": deg,
+        "final_position_sigma_mm": sigma_mm, "final_orientation_sigma_deg": sigma_deg,
         "rms_position_error_mm": mm, "rms_orientation_error_deg": deg,
         "no_tracking_position_error_mm": 10.0, "no_tracking_orientation_error_deg": 5.0,
         "no_tracking_rms_position_error_mm": 8.0, "no_tracking_rms_orientation_error_deg": 4.0,
@@ -46,6 +47,17 @@ def test_fault_cost_pairs_each_fault_run_with_the_clean_run_of_its_seed():
     cost = bench.paired_cost(faulty, clean)
     assert cost["cost_position_mm"] == pytest.approx(0.75)  # median of +1.0 and +0.5
     assert cost["cost_orientation_deg"] == 0.0
+    assert cost["position_diverged_runs"] == cost["orientation_diverged_runs"] == 0
+
+
+def test_a_fault_run_diverges_beyond_no_tracking_and_its_clean_run_by_its_own_3_sigma():
+    clean = [fake_run("power_grasp", s, "clean", mm) for s, mm in [(0, 12.0), (1, 1.0), (2, 1.0)]]
+    faulty = [fake_run("power_grasp", 0, "gap_200ms", 14.0),  # clean run already worse
+              fake_run("power_grasp", 1, "gap_200ms", 13.5),  # 10 mm + 3·1 mm < 13.5 mm
+              fake_run("power_grasp", 2, "gap_200ms", 13.5, deg=9.0, sigma_mm=2.0)]
+    cost = bench.paired_cost(faulty, clean)
+    assert cost["position_diverged_runs"] == 1
+    assert cost["orientation_diverged_runs"] == 1  # 9° > 5° + 3·1°
 
 
 def tiny_bench():
@@ -64,10 +76,10 @@ def test_markdown_has_every_table_with_the_aggregated_numbers():
     assert "| power_grasp | 2.0 mm, 2.0° | 2.0 mm, 2.0° | 10.0 mm, 5.0° | 8.0 mm, 4.0° | " \
            "22.0 mm, 7.0° → 3.0 mm, 4.0° |" in text
     assert "| power_grasp | 50.0 % | 5.0 (6) | 90.0 % | 0.90 | 0.80 | 0.85 |" in text
-    assert "| power_grasp | clean | 1.5 mm, 2.0° | — | 50.0 % | 0/2 / 0/2 | 0/2 | 4 / 2 | 6 |" \
-        in text  # the clean runs of the fault seeds 0 and 1
+    assert "| power_grasp | clean | 1.5 mm, 2.0° | — | 50.0 % | 0/2 / 0/2 | — | 0/2 | 4 / 2 " \
+           "| 6 |" in text  # the clean runs of the fault seeds 0 and 1
     assert "| power_grasp | spikes | 2.5 mm, 2.0° | +1.0 mm, +0.0° | 100.0 % | 0/2 / 0/2 " \
-           "| 0/2 | 4 / 2 | 6 |" in text
+           "| 0/2 / 0/2 | 0/2 | 4 / 2 | 6 |" in text
     assert "| power_grasp | 1 ms | 0.50 ms | 0.90 ms | 4 | 1.50 |" in text
     assert bench_cases.FAULT_CASES["spikes"][0] in text
 

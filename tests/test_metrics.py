@@ -96,3 +96,11 @@ def test_symmetric_object_scores_do_not_depend_on_the_spin():
         X_far[:3, :3] = R_far
         assert not metrics.inside_3sigma(X_far, X_est.GetAsMatrix4(), P, AXIS_O)
     assert not metrics.inside_3sigma(X_true, X_est.GetAsMatrix4(), P, None)
+
+
+def test_sigma_along_an_error_is_the_covariance_in_its_direction():
+    S = np.diag([4.0, 1.0, 0.25])
+    assert metrics.sigma_along(np.array([3.0, 0.0, 0.0]), S) == pytest.approx(2.0)
+    assert metrics.sigma_along(np.array([0.0, 0.0, -7.0]), S) == pytest.approx(0.5)
+    assert metrics.sigma_along(np.array([1.0, 1.0, 0.0]), S) == pytest.approx(np.sqrt(2.5))
+    assert metrics.sigma_along(np.zeros(3), S) == pytest.approx(2.0)  # the largest σ
