@@ -91,6 +91,7 @@ def paired_cost(case_runs: list, clean_runs: list) -> dict:
     pairs = [(r["estimator"], clean[r["seed"]]) for r in case_runs if r["seed"] in clean]
     if not pairs:
         return {}
+
     def diverged(a, b, error, still, sigma):
         # Further off than both no tracking and the clean run by more than its own 3σ.
         return a[error] > max(a[still], b[error]) + 3.0 * a[sigma]
