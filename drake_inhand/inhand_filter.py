@@ -29,9 +29,10 @@ REANCHOR_DISTANCE = 1e-4
 # How far (m) off the surface a flat link's anchor is queried from (a sphere's from its centre):
 # a point on an edge projects onto either face, and the normal flipped between them each step.
 SURFACE_QUERY_LIFT = 0.005
-# The reading screen judges steps up to this many times the period, or the last step if the
-# source is slower than the period (a dropped sample makes a step twice as long).
-SCREEN_MAX_STEPS = 1.5
+# A step up to this many times the period, or the last step if the source is slower than the
+# period, is an ordinary step (a dropped sample makes one twice as long); a longer one spans
+# lost samples: the reading screen does not judge it, and it is time unseen.
+EXPECTED_STEP_FACTOR = 1.5
 # Events kept in the state; older ones are only counted (the state must not grow).
 RECENT_EVENTS = 32
 
@@ -254,10 +255,13 @@ class InHandFilter:
             return q
         used, state.q_dead_reckoned, state.suspect_joints = screen_readings(
             q, v, state.v_prev, dt, state.q_dead_reckoned, state.suspect_joints, threshold,
-            self.config.stuck_reading_time_constant,
-            SCREEN_MAX_STEPS * max(self.config.period, state.dt_prev))
+            self.config.stuck_reading_time_constant, self.longest_expected_step(state))
         state.replaced_readings += int(state.suspect_joints.sum())
         return used
+
+    def longest_expected_step(self, state: FilterState) -> float:
+        """The longest step (s) that loses no samples (EXPECTED_STEP_FACTOR)."""
+        return EXPECTED_STEP_FACTOR * max(self.config.period, state.dt_prev)
 
     def kinematics(self, state: FilterState) -> list[gm.ContactKinematics]:
         """Finger points, Jacobians and object anchors of the contacts at the model's q."""
@@ -305,7 +309,7 @@ class InHandFilter:
             state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
         # A step much longer than the last (samples lost) is time unseen: a finger may have
         # touched and moved the object in it, as between steps with contacts.
-        unseen = dt > SCREEN_MAX_STEPS * max(self.config.period, state.dt_prev)
+        unseen = dt > self.longest_expected_step(state)
         if state.contacts or unseen:
             state.P = ekf.predict_covariance(state.P, state.Q_c * dt)
         else:
