@@ -42,7 +42,7 @@ class ContactThresholds:
 
 
 def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray,
-                             rcond: float = FORCE_OBSERVABILITY_RCOND) -> float:
+                             rcond: float = FORCE_OBSERVABILITY_RCOND) -> float | np.ndarray:
     """Eq. (23): ``f = (Jᵀ n)⁺ τ = aᵀτ / aᵀa`` with ``a = Jᵀ n``.
 
     The normal force (N) along the object's outward normal n_P that best explains the joint
@@ -52,15 +52,19 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
 
     Parameters
     ----------
-    J_PCf : (3, m) translational Jacobian of the candidate finger point; n_P : (3,) unit;
-    tau : (m,) joint torques (N·m).
+    J_PCf : (3, m) translational Jacobian of the candidate finger point, or (k, 3, m) of k
+    candidates; n_P : (3,) or (k, 3) unit normals; tau : (m,) joint torques (N·m).
+    Returns a float, or (k,) for k candidates.
     """
     J_PCf = np.asarray(J_PCf, dtype=float)
-    a = J_PCf.T @ np.asarray(n_P, dtype=float)
-    a_squared = float(a @ a)
-    if a_squared <= rcond * float(np.sum(J_PCf * J_PCf)) or a_squared == 0.0:
-        return 0.0
-    return float(a @ np.asarray(tau, dtype=float)) / a_squared
+    n_P = np.asarray(n_P, dtype=float)
+    a = np.einsum("...im,...i->...m", J_PCf, n_P)
+    a_squared = np.einsum("...m,...m->...", a, a)
+    observable = (a_squared > rcond * np.einsum("...im,...im->...", J_PCf, J_PCf)) & (
+        a_squared > 0.0)
+    f = np.where(observable, (a @ np.asarray(tau, dtype=float)) / np.where(
+        observable, a_squared, 1.0), 0.0)
+    return float(f) if f.ndim == 0 else f
 
 
 def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:

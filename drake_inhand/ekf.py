@@ -109,21 +109,23 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
         raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
                          f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
     with np.errstate(all="ignore"):  # non-finite inputs are rejected below, not warned about
-        S = _symmetrise(H @ P @ H.T + R)
+        PHt = P @ H.T
+        S = _symmetrise(H @ PHt + R)
 
     def rejected(reason: str, nis: float = np.inf) -> UpdateResult:
         return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, reason)
 
     if k == 0:
         return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, S)
-    if not all(np.isfinite(a).all() for a in (P, innovation, H, R)):
+    # One sum per input is non-finite exactly when an entry is (or the sum overflows,
+    # which such a measurement deserves too), at a fraction of an isfinite scan's cost.
+    if not np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()):
         return rejected("non-finite")
     # LAPACK's potrf/potrs directly: scipy's cho_factor/cho_solve wrappers cost more than
     # the factorisation itself at these sizes, and the estimator runs this at 1 kHz.
     S_factor, info = _potrf(S, lower=True, clean=False)
     if info != 0:
         return rejected("not positive definite")
-    PHt = P @ H.T
     # One solve for both: S⁻¹ ν (for the NIS) and Kᵀ = S⁻¹ (P Hᵀ)ᵀ, never inverting S.
     solved, info = _potrs(S_factor, np.column_stack([innovation, PHt.T]), lower=True)
     if info != 0:
@@ -134,9 +136,10 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
     K = solved[:, 1:].T
     # Joseph form, as filterpy says: "P = (I-KH)P(I-KH)' + KRK' is more numerically stable
     # and works for non-optimal K": a sum of two PSD terms, where rounding in (I-KH)P can
-    # leave a zero or negative variance (tests: a very accurate measurement).
-    I_KH = np.eye(n) - K @ H
-    P_post = _symmetrise(I_KH @ P @ I_KH.T + K @ R @ K.T)
+    # leave a zero or negative variance (tests: a very accurate measurement). Written as
+    # A = (I-KH)P = P - K(PHᵀ)ᵀ and A(I-KH)ᵀ = A - (AHᵀ)Kᵀ: no n×n identity, one product less.
+    A = P - K @ PHt.T
+    P_post = _symmetrise(A - (A @ H.T) @ K.T + K @ R @ K.T)
     return UpdateResult(K @ innovation, P_post, nis, k, True, innovation, S)
 
 

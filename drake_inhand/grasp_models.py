@@ -49,6 +49,8 @@ NORMAL_FORCE_DIM = 1  # the paper's scalar normal force f_i (point contact witho
 # outside where the linearisation holds. Dropping such directions makes them unobserved for one
 # step instead of wildly wrong. numpy's default (1e-15) would keep them.
 JACOBIAN_RCOND = 1e-3
+# (M − Mᵀ)[_AXIAL_ROWS, _AXIAL_COLS] is the axial vector of 2·skew(M): Σ rᵢ × uᵢ for M = rᵀu.
+_AXIAL_ROWS, _AXIAL_COLS = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -251,7 +253,9 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
     # About the centroid Σ r_i = 0, so GGᵀ is block diagonal: the translation is the mean
     # finger motion and ω solves (Σ (|r|² I − r rᵀ) + ℓ² I) ω = Σ r × u.
     inertia = np.eye(3) * (np.einsum("ij,ij->", r, r) + rotation_damping_length**2) - r.T @ r
-    moment = cross(r, u).sum(axis=0)
+    # Σ r × u is the axial vector of the antisymmetric part of rᵀu: one product, no stack.
+    M = r.T @ u
+    moment = (M - M.T)[_AXIAL_ROWS, _AXIAL_COLS]
     try:
         w_P = np.linalg.solve(inertia, moment)
     except np.linalg.LinAlgError:
@@ -307,11 +311,11 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     H[:, 0, 4], H[:, 0, 5] = z, -y
     H[:, 1, 3], H[:, 1, 5] = -z, x
     H[:, 2, 3], H[:, 2, 4] = y, -x
-    block = contact_block_dim(force_dim)
-    tangents = np.einsum("ij,kjl->kil", R_PO, stacked(contacts, "T_O"))
-    for i in range(n):
-        start = POSE_DIM + block * i
-        H[i, :, start:start + SURFACE_DIM] = tangents[i]
+    tangents = R_PO @ stacked(contacts, "T_O")  # (n, 3, 2)
+    # Contact i's ξ columns, all contacts in one assignment: H[i, :, columns[i]] = R T_i.
+    columns = (POSE_DIM + contact_block_dim(force_dim) * np.arange(n)[:, None]
+               + np.arange(SURFACE_DIM))
+    H[np.arange(n)[:, None], :, columns] = np.swapaxes(tangents, 1, 2)
     return H.reshape(3 * n, -1)
 
 
@@ -475,17 +479,31 @@ def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinemati
     if n == 0:
         return np.zeros(m), H
     J = stacked(contacts, "J_PCf")  # (n, 3, m)
-    frames = np.concatenate([stacked(contacts, "n_O")[:, :, None], stacked(contacts, "T_O")],
-                            axis=2)  # (n, 3, 3) [n, T] in O
-    frames_P = np.einsum("ij,kjl->kil", R_PO, frames)
-    lambdas = np.einsum("kil,kl->ki", frames_P, forces)  # (n, 3) in P
-    h = np.einsum("kim,ki->m", J, lambdas)
-    # Rows r of J_iᵀ (−[λ]×) are −(j_r × λ)… written as in torque_model: −(j_r × λ) = λ × j_r.
-    H[:, ROTATION_SLICE] = np.einsum("kmj->mj", cross(lambdas[:, None, :], np.swapaxes(J, 1, 2)))
+    J_T = J.reshape(3 * n, m).T  # (m, 3n): [J_1ᵀ … J_nᵀ]
+    frames_P = contact_frames_P(R_PO, contacts)  # (n, 3, 3) [n, T] in P
+    lambdas = (frames_P @ forces[:, :, None])[:, :, 0]  # (n, 3) in P
+    h = J_T @ lambdas.ravel()
+    # Σ_i J_iᵀ (−[λ_i]×): one product with the skew matrices stacked (3n, 3).
+    H[:, ROTATION_SLICE] = J_T @ (-skew_stack(lambdas)).reshape(3 * n, 3)
     force_columns = (POSE_DIM + contact_block_dim(3) * np.arange(n)[:, None] + SURFACE_DIM
                      + np.arange(3)).ravel()
     H[:, force_columns] = np.einsum("kim,kil->mkl", J, frames_P).reshape(m, 3 * n)
     return h, H
+
+
+def contact_frames_P(R_PO: np.ndarray, contacts: Sequence[ContactKinematics]) -> np.ndarray:
+    """(n, 3, 3) each contact's frame [n, T] (normal, then tangents) in P."""
+    frames = np.concatenate([stacked(contacts, "n_O")[:, :, None], stacked(contacts, "T_O")],
+                            axis=2)
+    return np.asarray(R_PO) @ frames
+
+
+def skew_stack(w: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) [w_i]× for the rows of w (n, 3)."""
+    S = np.zeros((w.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return S
 
 
 def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:

@@ -128,6 +128,12 @@ def _shallow_copy(value):
     return clone
 
 
+def contact_forces(state: FilterState) -> np.ndarray:
+    """(n, 3) each contact's [f_n, f_t1, f_t2] (N), friction along its T_O's columns."""
+    return np.column_stack([[c.force for c in state.contacts],
+                            np.array([c.friction for c in state.contacts]).reshape(-1, 2)])
+
+
 def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorConfig):
     Q_c = np.diag([config.q_translation] * 3 + [config.q_rotation] * 3)
     return FilterState(R_PO=X_PO.rotation().matrix().copy(), p_PO=X_PO.translation().copy(),
@@ -377,19 +383,19 @@ class InHandFilter:
             return
         state.consecutive_rejections = 0
         state.P = result.P
-        self.apply_correction(state, result.delta, q)
+        self.apply_correction(state, result.delta, q, contacts)
 
     def torque_model(self, state: FilterState, contacts):
         """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""
         if self.force_dim == 3:
-            forces = np.array([[c.force, *c.friction] for c in state.contacts])
-            return gm.frictional_torque_model(state.R_PO, contacts, forces)
+            return gm.frictional_torque_model(state.R_PO, contacts, contact_forces(state))
         return gm.torque_model(state.R_PO, contacts, np.array([c.force for c in state.contacts]))
 
-    def contact_forces_P(self, state: FilterState, contacts) -> np.ndarray:
+    @staticmethod
+    def contact_forces_P(state: FilterState, contacts) -> np.ndarray:
         """(n, 3) the force λ_i each contact puts on its finger, in P."""
-        return np.array([state.R_PO @ (kin.n_O * c.force + kin.T_O @ c.friction)
-                         for c, kin in zip(state.contacts, contacts, strict=True)])
+        frames_P = gm.contact_frames_P(state.R_PO, contacts)
+        return (frames_P @ contact_forces(state)[:, :, None])[:, :, 0]
 
     def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows):
         """Innovation, Jacobian and noise of the contact positions.
@@ -405,8 +411,9 @@ class InHandFilter:
             R = self.r_q * J @ J.T
             normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
             blocks = self.contact_point_covariance([c.link for c in state.contacts], normals)
-            for i, block in enumerate(blocks):
-                R[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] += block
+            n = len(blocks)
+            # Each contact's 3×3 block on the diagonal of R, all at once: R as (n, 3, n, 3).
+            R.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :] += blocks
             return nu, H, R
         nu, H = gm.joint_position_innovation_at_measurement(
             state.R_PO, state.p_PO, contacts, force_dim=self.force_dim)
@@ -424,26 +431,26 @@ class InHandFilter:
         flat[sphere] = config.sigma_contact_position**2 * np.eye(3)
         return self.model_error_scale * flat
 
-    def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray) -> None:
+    def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray,
+                         contacts) -> None:
         state.p_PO = state.p_PO + delta[:3]
         state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.set_configuration(q, state.X_PO)
         blocks = delta[6:].reshape(len(state.contacts), self.block)
         if self.force_dim == 3:
-            forces = gm.project_to_cone(
-                np.array([[c.force, *c.friction] for c in state.contacts]) + blocks[:, 2:],
-                self.config.friction_coefficient)
-        for i, contact in enumerate(state.contacts):
-            block = blocks[i]
-            if self.force_dim == 3:
-                contact.force, contact.friction = float(forces[i, 0]), forces[i, 1:]
-            else:
-                contact.force = max(contact.force + block[2], 0.0)
-            step = contact.T_O @ block[:2]
-            # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
-            if step @ step > REANCHOR_DISTANCE**2:
-                self.reanchor(state, contact, contact.p_OCo + step)
+            forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
+                                        self.config.friction_coefficient)
+            for contact, force in zip(state.contacts, forces, strict=True):
+                contact.force, contact.friction = float(force[0]), force[1:]
+        else:
+            for contact, force in zip(state.contacts, blocks[:, 2].tolist(), strict=True):
+                contact.force = max(contact.force + force, 0.0)
+        steps = (gm.stacked(contacts, "T_O") @ blocks[:, :2, None])[:, :, 0]
+        # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
+        for i in np.flatnonzero(np.einsum("ki,ki->k", steps, steps) > REANCHOR_DISTANCE**2):
+            contact = state.contacts[i]
+            self.reanchor(state, contact, contact.p_OCo + steps[i])
 
     def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> bool:
         """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11).
@@ -531,10 +538,13 @@ class InHandFilter:
             signal = tau_ext
         _, jacobian = self.model.finger_points([d.link for d in candidates],
                                                np.array([d.p_LCf for d in candidates]))
+        forces = cd.normal_force_from_torque(jacobian.reshape(len(candidates), 3, -1),
+                                             np.array([d.n_P for d in candidates]), signal)
+        weights = cd.contact_weight(forces, np.array([d.distance for d in candidates]),
+                                    self.thresholds.d_floor)
         config = self.config
-        for k, candidate in enumerate(candidates):
-            force = cd.normal_force_from_torque(jacobian[3 * k: 3 * k + 3], candidate.n_P, signal)
-            weight = cd.contact_weight(force, candidate.distance, self.thresholds.d_floor)
+        for candidate, force, weight in zip(candidates, forces.tolist(), weights.tolist(),
+                                            strict=True):
             if not cd.should_add(force, weight, self.thresholds.f_min, self.thresholds.rho_plus):
                 continue
             n_O = state.R_PO.T @ candidate.n_P

@@ -23,8 +23,10 @@ from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directi
 
 
 def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
-    """X·p with numpy: pydrake's RigidTransform @ point costs ~10 µs through its wrapper."""
-    return X.rotation().matrix() @ p + X.translation()
+    """X·p with numpy: pydrake's RigidTransform @ point costs ~10 µs through its wrapper, and
+    one 3×4 matrix crosses it faster than its rotation and translation apart."""
+    X34 = X.GetAsMatrix34()
+    return X34[:, :3] @ p + X34[:, 3]
 
 
 @dc.dataclass(frozen=True)
@@ -74,6 +76,10 @@ class EstimatorModel:
         self.joint_names = [joint.name() for joint in joints]
         self._hand = hand
         self._v_indices = np.array([joint.velocity_start() for joint in joints])
+        # A slice where the hand's velocities are contiguous: a view costs a tenth of a
+        # fancy-indexed copy, per contact per step.
+        if np.array_equal(self._v_indices, np.arange(len(joints)) + self._v_indices[0]):
+            self._v_indices = slice(int(self._v_indices[0]), int(self._v_indices[0]) + len(joints))
         self.joint_damping = np.array([joint.default_damping() for joint in joints])
         self._object_body = plant.GetBodyByName(scenario.object.body,
                                                 plant.GetModelInstanceByName(OBJECT))

@@ -30,6 +30,20 @@ def test_normal_force_is_zero_when_the_normal_cannot_be_felt():
     assert cd.normal_force_from_torque(np.zeros((3, 4)), np.array([1.0, 0, 0]), np.ones(4)) == 0.0
 
 
+def test_normal_forces_of_stacked_candidates_equal_one_call_each():
+    rng = np.random.default_rng(3)
+    J = np.stack([random_finger_jacobian(rng, finger=k) for k in range(3)])
+    J[2] = 0.0  # a candidate whose normal cannot be felt gets 0, not NaN
+    normals = np.stack([random_unit(rng) for _ in range(3)])
+    tau = rng.normal(size=NUM_JOINTS)
+    forces = cd.normal_force_from_torque(J, normals, tau)
+    assert forces.shape == (3,)
+    for k in range(3):
+        assert forces[k] == pytest.approx(cd.normal_force_from_torque(J[k], normals[k], tau),
+                                          rel=1e-12)
+    assert forces[2] == 0.0
+
+
 def test_contact_gap_is_positive_outside_the_object():
     n = np.array([0.0, 0.6, 0.8])
     c_o = np.array([0.1, 0.2, 0.3])
