@@ -134,9 +134,8 @@ class ContactKinematics:
         """Without the checks, for the filter's own data (valid by construction), which it
         builds for every contact at every step; the arrays are not copied or frozen."""
         self = object.__new__(cls)
-        for name, value in (("p_PCf", p_PCf), ("J_PCf", J_PCf), ("p_OCo", p_OCo),
-                            ("T_O", T_O), ("n_O", n_O)):
-            object.__setattr__(self, name, value)
+        # Frozen against assignment, not against filling its own __dict__ (one call).
+        self.__dict__.update(p_PCf=p_PCf, J_PCf=J_PCf, p_OCo=p_OCo, T_O=T_O, n_O=n_O)
         return self
 
     def __post_init__(self):
@@ -247,7 +246,7 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
     J = np.asarray(J, dtype=float)
     if J.shape[0] != 3 * n:
         raise ValueError(f"J has {J.shape[0]} rows, expected 3·{n} for {n} contact points")
-    centroid = p_PCf.mean(axis=0)
+    centroid = p_PCf.sum(axis=0) / n  # sums: .mean() costs more than the arithmetic here
     r = p_PCf - centroid
     u = (J @ np.asarray(qdot, dtype=float)).reshape(n, 3)
     # About the centroid Σ r_i = 0, so GGᵀ is block diagonal: the translation is the mean
@@ -260,7 +259,7 @@ def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.nd
         w_P = np.linalg.solve(inertia, moment)
     except np.linalg.LinAlgError:
         w_P = np.linalg.lstsq(inertia, moment, rcond=None)[0]  # one contact: no rotation
-    v_centroid = u.mean(axis=0)
+    v_centroid = u.sum(axis=0) / n
     return v_centroid + cross(w_P, np.asarray(p_PO, dtype=float) - centroid), w_P
 
 
@@ -510,7 +509,7 @@ def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:
     """(n, 3) [f_n, f_t] clamped to the friction cone: f_n ≥ 0, |f_t| ≤ μ f_n."""
     forces = np.array(forces, dtype=float).reshape(-1, 3)
     forces[:, 0] = np.maximum(forces[:, 0], 0.0)
-    tangential = np.linalg.norm(forces[:, 1:], axis=1)
+    tangential = np.sqrt(np.einsum("ki,ki->k", forces[:, 1:], forces[:, 1:]))
     limit = mu * forces[:, 0]
     scale = np.where(tangential > limit, limit / np.maximum(tangential, 1e-300), 1.0)
     forces[:, 1:] *= scale[:, None]

@@ -441,8 +441,9 @@ class InHandFilter:
         if self.force_dim == 3:
             forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
                                         self.config.friction_coefficient)
-            for contact, force in zip(state.contacts, forces, strict=True):
-                contact.force, contact.friction = float(force[0]), force[1:]
+            for contact, normal, friction in zip(state.contacts, forces[:, 0].tolist(),
+                                                 forces[:, 1:], strict=True):
+                contact.force, contact.friction = normal, friction
         else:
             for contact, force in zip(state.contacts, blocks[:, 2].tolist(), strict=True):
                 contact.force = max(contact.force + force, 0.0)

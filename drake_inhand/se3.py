@@ -8,6 +8,8 @@ added or subtracted.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
@@ -22,12 +24,14 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
-    angle = float(np.linalg.norm(w))
-    K = skew(w)
+    # Scalars in Python floats: numpy's norm, sin and cos of one number cost microseconds
+    # each, and the filter calls this at every step.
+    x, y, z = np.asarray(w, dtype=float).tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     if angle < 1e-8:
-        return _I3 + K + 0.5 * K @ K
-    return (_I3 + np.sin(angle) / angle * K
-            + (1.0 - np.cos(angle)) / angle**2 * K @ K)
+        return _I3 + K + 0.5 * (K @ K)
+    return _I3 + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle**2) * (K @ K)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
@@ -72,6 +76,9 @@ def local(X: RigidTransform, Y: RigidTransform) -> np.ndarray:
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b for (3,) or (n, 3) arrays; np.cross costs ~15 µs a call on the estimator's path."""
+    if a.ndim == 1 and b.ndim == 1:  # two vectors: Python floats beat any array call
+        (ax, ay, az), (bx, by, bz) = a.tolist(), b.tolist()
+        return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
     return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
