@@ -9,6 +9,10 @@ estimator: Drake's state copy and the LeafSystem calls included), and the step w
 own log is replayed through ``LogReplaySource -> InHandPoseEstimator`` (no physics between
 the steps, as on a robot: in the loop, the simulator evicts the filter's data from the caches
 between two steps).
+
+Each run is repeated ``--repeats`` times: on a shared machine one run's median moves by
+±30 % with the neighbours' load. The numbers are the medians over the runs (of each run's
+median and p95), and the spread of the run medians is printed with them.
 """
 
 from __future__ import annotations
@@ -30,33 +34,46 @@ from drake_inhand.simulate import run_simulation
 TARGET_MS = 1.0
 
 
-def measure(name: str, period: float, min_contacts: int) -> dict:
+def measure(name: str, period: float, min_contacts: int, repeats: int) -> dict:
     _, scenario = load_scenario(name)
     without = copy.deepcopy(scenario)
     without.estimator.enabled = False
-    baseline = run_simulation(name, without, seed=0, progress=False)
     scenario.estimator.period = period
-    result = run_simulation(name, scenario, seed=0, progress=False)
-    step_times = busy_step_times(result.estimate, min_contacts)
-    steps = len(result.estimate.t)
-    prepared = prepare_log(from_native(result.log, name), result.log.joint_names)
-    replayed = run_replay(name, copy.deepcopy(scenario), prepared, progress=False)
-    replay_times = busy_step_times(replayed.estimate, min_contacts)
+    loop, replay, costs, factors = [], [], [], []
+    for _ in range(repeats):
+        baseline = run_simulation(name, without, seed=0, progress=False)
+        result = run_simulation(name, scenario, seed=0, progress=False)
+        loop.append(busy_step_times(result.estimate, min_contacts))
+        steps = len(result.estimate.t)
+        costs.append(1e3 * (result.wall_time_s - baseline.wall_time_s) / steps)
+        factors.append(result.realtime_factor)
+        prepared = prepare_log(from_native(result.log, name), result.log.joint_names)
+        replayed = run_replay(name, copy.deepcopy(scenario), prepared, progress=False)
+        replay.append(busy_step_times(replayed.estimate, min_contacts))
     return {
         "scenario": name,
         "period_s": period,
+        "repeats": repeats,
         "steps": steps,
-        "steps_with_min_contacts": len(step_times),
+        "steps_with_min_contacts": len(loop[0]),
         "min_contacts": min_contacts,
-        "step_time_ms_median": float(np.median(step_times)) if len(step_times) else None,
-        "step_time_ms_p95": float(np.percentile(step_times, 95)) if len(step_times) else None,
-        "replay_step_time_ms_median": (float(np.median(replay_times)) if len(replay_times)
-                                       else None),
-        "replay_step_time_ms_p95": (float(np.percentile(replay_times, 95))
-                                    if len(replay_times) else None),
-        "loop_cost_ms_per_step": 1e3 * (result.wall_time_s - baseline.wall_time_s) / steps,
-        "realtime_factor": result.realtime_factor,
+        **over_runs("step_time", loop),
+        **over_runs("replay_step_time", replay),
+        "loop_cost_ms_per_step": float(np.median(costs)),
+        "realtime_factor": float(np.median(factors)),
     }
+
+
+def over_runs(prefix: str, runs: list[np.ndarray]) -> dict:
+    """Medians over the runs of each run's median and p95 (ms), and the run medians;
+    None where a run has no busy step."""
+    if any(len(times) == 0 for times in runs):
+        return {f"{prefix}_ms_median": None, f"{prefix}_ms_p95": None,
+                f"{prefix}_ms_run_medians": None}
+    medians = [float(np.median(times)) for times in runs]
+    return {f"{prefix}_ms_median": float(np.median(medians)),
+            f"{prefix}_ms_p95": float(np.median([np.percentile(t, 95) for t in runs])),
+            f"{prefix}_ms_run_medians": medians}
 
 
 def busy_step_times(estimate, min_contacts: int) -> np.ndarray:
@@ -71,17 +88,27 @@ def main(argv=None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=["fingertip_grasp", "power_grasp"])
     parser.add_argument("--period", type=float, default=0.001)
     parser.add_argument("--min-contacts", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs per scenario; their medians are reported (default 3)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    results = [measure(name, args.period, args.min_contacts) for name in args.scenarios]
-    print(f"estimator at {1e3 * args.period:g} ms; steps with >= {args.min_contacts} contacts")
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
+    results = [measure(name, args.period, args.min_contacts, args.repeats)
+               for name in args.scenarios]
+    print(f"estimator at {1e3 * args.period:g} ms; steps with >= {args.min_contacts} contacts; "
+          f"medians over {args.repeats} runs (each run's median listed below its row)")
     print(f"{'scenario':<18} | {'steps':>6} | {'median ms':>9} | {'p95 ms':>7} | "
           f"{'loop ms/step':>12} | {'RTF':>4} | replay median ms | replay p95 ms")
     for r in results:
         print(f"{r['scenario']:<18} | {r['steps_with_min_contacts']:>6} | "
-              f"{r['step_time_ms_median']:>9.3f} | {r['step_time_ms_p95']:>7.3f} | "
+              f"{_ms(r['step_time_ms_median']):>9} | {_ms(r['step_time_ms_p95']):>7} | "
               f"{r['loop_cost_ms_per_step']:>12.3f} | {r['realtime_factor']:>4.2f} | "
-              f"{r['replay_step_time_ms_median']:>16.3f} | {r['replay_step_time_ms_p95']:.3f}")
+              f"{_ms(r['replay_step_time_ms_median']):>16} | "
+              f"{_ms(r['replay_step_time_ms_p95'])}")
+        for key in ("step_time_ms_run_medians", "replay_step_time_ms_run_medians"):
+            if r[key]:
+                print(f"  {key}: [{', '.join(f'{m:.3f}' for m in r[key])}]")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"machine": machine_info(), "target_ms": TARGET_MS,
@@ -95,6 +122,10 @@ def main(argv=None) -> int:
         print(f"step time above {TARGET_MS} ms median (or no busy steps): {', '.join(slow)}",
               file=sys.stderr)
     return 1 if slow else 0
+
+
+def _ms(value: float | None) -> str:
+    return "none" if value is None else f"{value:.3f}"
 
 
 if __name__ == "__main__":
