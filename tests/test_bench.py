@@ -179,3 +179,19 @@ def test_long_run_takes_one_scenario_and_at_least_two_steps():
         bench.main(["--long-run", "100", "--calibrate"])
     with pytest.raises(ValueError, match="at least 2 steps"):
         run_long(1, progress=False)
+
+
+def test_step_time_benchmark_reports_the_median_over_runs_of_each_runs_median():
+    from drake_inhand.benchmarks.step_time import over_runs
+
+    runs = [np.array([1.0, 2.0, 9.0]), np.array([3.0, 4.0, 5.0, 6.0, 7.0]),
+            np.array([0.5, 0.6, 0.7])]
+    row = over_runs("step_time", runs)
+    assert row["step_time_ms_run_medians"] == [2.0, 5.0, 0.6]
+    assert row["step_time_ms_median"] == 2.0  # the median run; the pooled steps' is 3.0
+    assert row["step_time_ms_p95"] == pytest.approx(np.median([np.percentile(r, 95)
+                                                              for r in runs]))
+    # A run without a busy step makes the number unknown, not the median of the others.
+    empty = over_runs("replay_step_time", [runs[0], np.array([])])
+    assert empty == {"replay_step_time_ms_median": None, "replay_step_time_ms_p95": None,
+                     "replay_step_time_ms_run_medians": None}
