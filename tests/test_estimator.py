@@ -159,6 +159,32 @@ def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, pow
     np.testing.assert_allclose(np.array(replayed), run.estimate.X_PO, atol=1e-9, rtol=0)
 
 
+@pytest.mark.parametrize("variant", [{"contact_force_model": "normal"},
+                                     {"position_model": "at_measurement"}])
+def test_the_papers_model_variants_track_the_logged_grasp(power_grasp, power_grasp_run, variant):
+    """The frictionless force model (13) and the joint-space position model (8) run through
+    the same step as the defaults: finite, non-negative forces, and better than no tracking."""
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    config = copy.deepcopy(scenario.estimator)
+    for field, value in variant.items():
+        setattr(config, field, value)
+    filter_ = InHandFilter(EstimatorModel(scenario), config, scenario.sensor.sigma_q,
+                           scenario.sensor.sigma_v, scenario.sensor.sigma_tau, log.torque_kind)
+    state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
+                          config)
+    for k in range(0, len(log.t), 50):
+        filter_.step(state, log.t[k], log.q[k], log.v[k], log.tau[k])
+    assert state.contacts_added >= 5 and state.num_contacts >= 5
+    assert all(c.force >= 0.0 and np.all(np.isfinite(c.friction)) for c in state.contacts)
+    if config.contact_force_model == "normal":
+        assert all(not np.any(c.friction) for c in state.contacts)
+    p_PO_true = log.X_PO_true[k][:3, 3]  # at the last step
+    error = np.linalg.norm(state.p_PO - p_PO_true)
+    no_tracking = np.linalg.norm(log.X_PO_init[:3, 3] - p_PO_true)
+    assert error < 0.5 * no_tracking
+
+
 def test_same_seed_same_estimates(power_grasp):
     name, scenario = power_grasp
     first = run_simulation(name, scenario, seed=3, duration=1.0, progress=False).estimate
