@@ -111,15 +111,16 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
     with np.errstate(all="ignore"):  # non-finite inputs are rejected below, not warned about
         PHt = P @ H.T
         S = _symmetrise(H @ PHt + R)
+        # One sum per input is non-finite exactly when an entry is (or the sum overflows,
+        # which such a measurement deserves too), at a fraction of an isfinite scan's cost.
+        finite = bool(np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()))
 
     def rejected(reason: str, nis: float = np.inf) -> UpdateResult:
         return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, reason)
 
     if k == 0:
         return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, S)
-    # One sum per input is non-finite exactly when an entry is (or the sum overflows,
-    # which such a measurement deserves too), at a fraction of an isfinite scan's cost.
-    if not np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()):
+    if not finite:
         return rejected("non-finite")
     # LAPACK's potrf/potrs directly: scipy's cho_factor/cho_solve wrappers cost more than
     # the factorisation itself at these sizes, and the estimator runs this at 1 kHz.
@@ -193,6 +194,16 @@ def reinitialise(P: np.ndarray, indices, P_block: np.ndarray, G: np.ndarray) -> 
     P[indices, :], P[:, indices] = GP, GP.T
     P[np.ix_(indices, indices)] = _symmetrise(GP @ G.T) + P_block
     return P
+
+
+def transform(P: np.ndarray, indices, A: np.ndarray) -> np.ndarray:
+    """P after the entries ``indices`` are mapped to A x (A square, the others unchanged):
+    ``T P Tᵀ`` with T the identity but for A in the rows and columns ``indices``."""
+    indices = np.asarray(indices)
+    P = P.copy()
+    P[indices, :] = A @ P[indices, :]
+    P[:, indices] = P[:, indices] @ A.T
+    return _symmetrise(P)
 
 
 def remove(P: np.ndarray, Q_c: np.ndarray, indices) -> tuple[np.ndarray, np.ndarray]:

@@ -89,14 +89,29 @@ def contact_force_slice(i: int, force_dim: int = NORMAL_FORCE_DIM) -> slice:
 # Per-contact kinematic inputs
 
 
-def tangent_basis(n: np.ndarray) -> np.ndarray:
-    """(3, 2) orthonormal basis T of the plane orthogonal to the unit n; [T, n] right-handed."""
-    x, y, z = (float(c) for c in n)
-    # Cross n with the coordinate axis least aligned with it: well conditioned for every n.
-    # Written out because np.cross costs ~15 µs, and this runs per contact per step.
-    k = int(np.argmin((abs(x), abs(y), abs(z))))
-    t1 = (np.array([0.0, z, -y]), np.array([-z, 0.0, x]), np.array([y, -x, 0.0]))[k]
-    t1 /= np.sqrt(t1 @ t1)
+def tangent_basis(n: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
+    """(3, 2) orthonormal basis T of the plane orthogonal to the unit n; [T, n] right-handed.
+
+    With a ``reference`` basis (a re-anchored contact's old chart), T is that basis carried
+    onto the new plane: its first column projected and normalised. The chart then turns only
+    as much as the normal does; built afresh, a normal on a coordinate axis has ties in the
+    choice below, and a rounding difference turns the chart by 90°.
+    """
+    n = np.asarray(n, dtype=float)
+    x, y, z = n.tolist()
+    t1 = None
+    if reference is not None:
+        r = np.asarray(reference, dtype=float)[:, 0]
+        t1 = r - (r @ n) * n
+        length = float(np.sqrt(t1 @ t1))
+        # Beyond a 60° turn of the normal the projection says little: start afresh.
+        t1 = t1 / length if length > 0.5 else None
+    if t1 is None:
+        # Cross n with the coordinate axis least aligned with it: well conditioned for every
+        # n. Written out because np.cross costs ~15 µs, and this runs per contact per step.
+        k = int(np.argmin((abs(x), abs(y), abs(z))))
+        t1 = (np.array([0.0, z, -y]), np.array([-z, 0.0, x]), np.array([y, -x, 0.0]))[k]
+        t1 /= np.sqrt(t1 @ t1)
     t2 = np.array([y * t1[2] - z * t1[1], z * t1[0] - x * t1[2], x * t1[1] - y * t1[0]])
     return np.column_stack([t1, t2])
 

@@ -341,7 +341,7 @@ class InHandFilter:
         far = np.einsum("ki,ki->k", tangential, tangential) > self.config.slip_distance**2
         for i in np.flatnonzero(far):
             contact, kin = state.contacts[i], contacts[i]
-            if not self.reanchor(state, contact, state.R_PO.T @ (kin.p_PCf - state.p_PO)):
+            if not self.reanchor(state, i, state.R_PO.T @ (kin.p_PCf - state.p_PO)):
                 continue
             start = 6 + self.block * i
             state.P = ekf.reinitialise(
@@ -450,12 +450,12 @@ class InHandFilter:
         steps = (gm.stacked(contacts, "T_O") @ blocks[:, :2, None])[:, :, 0]
         # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
         for i in np.flatnonzero(np.einsum("ki,ki->k", steps, steps) > REANCHOR_DISTANCE**2):
-            contact = state.contacts[i]
-            self.reanchor(state, contact, contact.p_OCo + steps[i])
+            self.reanchor(state, i, state.contacts[i].p_OCo + steps[i])
 
-    def reanchor(self, state: FilterState, contact: Contact, p_OQ: np.ndarray) -> bool:
-        """s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by eq. (11).
-        False (and the contact unchanged) where the surface query finds no point."""
+    def reanchor(self, state: FilterState, i: int, p_OQ: np.ndarray) -> bool:
+        """Contact i: s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by
+        eq. (11). False (and the contact unchanged) where the surface query finds no point."""
+        contact = state.contacts[i]
         sphere = self.model.link_spheres.get(contact.link)
         # From off the surface, an edge or corner has one nearest point and its normal
         # points from there to the query: the normal of a sphere resting on the edge.
@@ -464,11 +464,19 @@ class InHandFilter:
         surface = self.model.nearest_surface_point(p_PQ)
         if surface is None:
             return False
-        friction_O = contact.T_O @ contact.friction
+        T_old = contact.T_O
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
         contact.n_O = state.R_PO.T @ surface.n_P
-        contact.T_O = gm.tangent_basis(contact.n_O)
-        contact.friction = contact.T_O.T @ friction_O  # the same friction, in the new chart
+        contact.T_O = gm.tangent_basis(contact.n_O, T_old)
+        # ξ and the friction are coordinates in the chart: both their values and their rows
+        # of P go into the new one (left in the old, P would describe other directions).
+        chart = contact.T_O.T @ T_old
+        contact.friction = chart @ contact.friction
+        start = gm.POSE_DIM + self.block * i
+        rows = start + np.arange(gm.SURFACE_DIM)
+        if self.force_dim == 3:  # [ξ (2), f_n, f_t (2)]: the friction's two rows too
+            rows = np.concatenate([rows, start + gm.SURFACE_DIM + 1 + np.arange(2)])
+        state.P = ekf.transform(state.P, rows, np.kron(np.eye(len(rows) // 2), chart))
         # Eq. (11) on a fingertip sphere: the point whose normal opposes the object's. A flat
         # link face has no such unique point; moving it with the estimate would let object
         # and finger point slide together, so it keeps the point found at detection.

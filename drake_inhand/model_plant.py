@@ -78,7 +78,8 @@ class EstimatorModel:
         self._v_indices = np.array([joint.velocity_start() for joint in joints])
         # A slice where the hand's velocities are contiguous: a view costs a tenth of a
         # fancy-indexed copy, per contact per step.
-        if np.array_equal(self._v_indices, np.arange(len(joints)) + self._v_indices[0]):
+        if len(joints) and np.array_equal(self._v_indices,
+                                          np.arange(len(joints)) + self._v_indices[0]):
             self._v_indices = slice(int(self._v_indices[0]), int(self._v_indices[0]) + len(joints))
         self.joint_damping = np.array([joint.default_damping() for joint in joints])
         self._object_body = plant.GetBodyByName(scenario.object.body,

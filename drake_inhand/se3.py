@@ -27,11 +27,13 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     # Scalars in Python floats: numpy's norm, sin and cos of one number cost microseconds
     # each, and the filter calls this at every step.
     x, y, z = np.asarray(w, dtype=float).tolist()
-    angle = math.sqrt(x * x + y * y + z * z)
+    angle = math.hypot(x, y, z)
+    if not math.isfinite(angle):  # as numpy would have it: NaN, not an exception from math
+        return np.full((3, 3), np.nan)
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     if angle < 1e-8:
         return _I3 + K + 0.5 * (K @ K)
-    return _I3 + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle**2) * (K @ K)
+    return _I3 + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle / angle) * (K @ K)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from drake_inhand.ekf import (
     predict_covariance,
     reinitialise,
     remove,
+    transform,
     update,
 )
 
@@ -273,6 +274,17 @@ def test_reinitialise_equals_remove_then_augment_and_rejects_self_dependence():
     G[0, 6] = 1.0
     with pytest.raises(ValueError, match="must not depend"):
         reinitialise(P, [6, 7], P_w, G)
+
+
+def test_transform_is_the_covariance_of_the_mapped_entries():
+    rng = np.random.default_rng(8)
+    P = random_spd(rng, 7)
+    A = rng.normal(size=(3, 3))
+    indices = [1, 4, 5]
+    T = np.eye(7)
+    T[np.ix_(indices, indices)] = A
+    np.testing.assert_allclose(transform(P, indices, A), T @ P @ T.T, atol=1e-12)
+    np.testing.assert_array_equal(transform(P, indices, np.eye(3)), P)
 
 
 def test_chi2_gate_matches_table_values():

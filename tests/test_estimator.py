@@ -284,6 +284,8 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     """A sphere resting on the brush handle's edge touches it along the direction from the
     edge to its centre. Re-anchoring queries from off the surface, so the normal stays that
     direction; a query on the edge itself gets either face's normal, which flipped each step."""
+    from drake_inhand import ekf
+    from drake_inhand import grasp_models as gm
     from drake_inhand.inhand_filter import Contact
 
     _, scenario = load_scenario("inhand_rotation")
@@ -295,19 +297,60 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     # The handle: a 0.16 × 0.03 × 0.022 m box centred at x_O = −0.0459 m.
     edge = np.array([-0.05, -0.015, -0.011])
     n_O = np.array([0.0, -1.0, -1.0]) / np.sqrt(2.0)
-    contact = Contact(link=tip, p_OCo=edge.copy(), n_O=n_O.copy(), T_O=np.eye(3)[:, :2],
+    contact = Contact(link=tip, p_OCo=edge.copy(), n_O=n_O.copy(), T_O=gm.tangent_basis(n_O),
                       p_LCf=np.zeros(3), force=1.0)
+    state.contacts.append(contact)
+    state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
+                                     np.eye(filter_.block))
     for k in range(10):
         # The updates move the anchor a little, here just inside, nearer one face or the other.
         inward = [0.0002, 0.0001] if k % 2 else [0.0001, 0.0002]
-        assert filter_.reanchor(state, contact, contact.p_OCo + [0.001 * (-1) ** k, *inward])
+        assert filter_.reanchor(state, 0, contact.p_OCo + [0.001 * (-1) ** k, *inward])
         assert np.degrees(np.arccos(contact.n_O @ n_O)) < 1.0
         np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
     # On a face, the anchor is the projection and the normal the face's.
     contact.p_OCo, contact.n_O = np.array([-0.05, 0.0, 0.0115]), np.array([0.0, 0.0, 1.0])
-    assert filter_.reanchor(state, contact, contact.p_OCo)
+    assert filter_.reanchor(state, 0, contact.p_OCo)
     np.testing.assert_allclose(contact.n_O, [0.0, 0.0, 1.0], atol=1e-9)
     np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
+
+
+def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_chart():
+    """ξ and the friction are coordinates in the contact's tangent chart. When re-anchoring
+    turns the chart (here from the handle's edge onto its face: the normal turns by 45°),
+    their values and their rows of P go into the new chart: in O the same vectors and
+    covariances, projected onto the new tangent plane."""
+    from drake_inhand import ekf
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import Contact
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    assert filter_.force_dim == 3  # [ξ (2), f_n, f_t (2)] per contact
+    state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
+    model.set_configuration(np.zeros(model.num_joints), state.X_PO)
+    n_O = np.array([0.0, -1.0, -1.0]) / np.sqrt(2.0)
+    contact = Contact(link=min(model.link_spheres), p_OCo=np.array([-0.05, -0.015, -0.011]),
+                      n_O=n_O, T_O=gm.tangent_basis(n_O), p_LCf=np.zeros(3), force=1.0,
+                      friction=np.array([0.3, -0.2]))
+    state.contacts.append(contact)
+    state.P, state.Q_c = ekf.augment(state.P, state.Q_c, np.eye(5), np.eye(5))
+    A = np.random.default_rng(0).normal(size=(11, 11))
+    state.P = 1e-4 * A @ A.T  # correlated, anisotropic: a chart left unturned shows
+    T_old, P_old, friction_O = contact.T_O, state.P.copy(), contact.T_O @ contact.friction
+    assert filter_.reanchor(state, 0, np.array([-0.05, -0.005, -0.011]))
+    np.testing.assert_allclose(contact.n_O, [0.0, 0.0, -1.0], atol=1e-9)
+    T_new = contact.T_O
+    plane = T_new @ T_new.T
+    for rows in ([6, 7], [9, 10]):  # ξ, friction
+        np.testing.assert_allclose(T_new @ state.P[np.ix_(rows, rows)] @ T_new.T,
+                                   plane @ T_old @ P_old[np.ix_(rows, rows)] @ T_old.T @ plane,
+                                   atol=1e-12)
+        np.testing.assert_allclose(state.P[:6, rows] @ T_new.T,
+                                   P_old[:6, rows] @ T_old.T @ plane, atol=1e-12)
+    np.testing.assert_allclose(T_new @ contact.friction, plane @ friction_O, atol=1e-12)
+    assert ekf.is_symmetric_positive_definite(state.P)
 
 
 def test_a_loaded_contact_whose_finger_left_the_object_is_removed():

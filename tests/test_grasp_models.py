@@ -173,6 +173,24 @@ def test_tangent_basis_is_orthonormal_and_right_handed(seed):
     assert np.linalg.det(frame) == pytest.approx(1.0)
 
 
+def test_tangent_basis_carried_from_a_reference_turns_only_with_the_normal():
+    # A normal on a coordinate axis ties the choice of a fresh basis: rounding flips it by 90°.
+    n = np.array([0.0, 0.0, 1.0])
+    fresh = [gm.tangent_basis(n + [1e-17, 0.0, 0.0]), gm.tangent_basis(n + [0.0, 1e-17, 0.0])]
+    assert abs(fresh[0][:, 0] @ fresh[1][:, 0]) < 1e-12
+    # Carried from the contact's old chart, the basis stays put ...
+    T_old = gm.tangent_basis(n)
+    for nudged in (n + [1e-17, 0.0, 0.0], n + [0.0, 1e-17, 0.0]):
+        np.testing.assert_allclose(gm.tangent_basis(nudged, T_old), T_old, atol=1e-15)
+    # ... turns by as much as the normal does, and stays orthonormal and right-handed.
+    tilted = np.array([np.sin(0.1), 0.0, np.cos(0.1)])
+    T = gm.tangent_basis(tilted, T_old)
+    frame = np.column_stack([T, tilted])
+    np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-14)
+    assert np.linalg.det(frame) == pytest.approx(1.0)
+    assert np.degrees(np.arccos(np.clip(np.diag(T.T @ T_old), -1, 1))).max() < 5.8
+
+
 # ---------------------------------------------------------------------------------------------
 # Motion model (6)
 
