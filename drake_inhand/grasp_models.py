@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_inhand.se3 import cross, exp_so3, renormalize, skew
+from drake_inhand.se3 import cross, exp_so3, renormalize, skew, skew_stack
 
 POSE_DIM = 6  # [δp (3), δθ (3)]
 POSITION_SLICE = slice(0, 3)  # δp in the error state
@@ -455,9 +455,9 @@ def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces
     J = stacked(contacts, "J_PCf")
     normals = stacked(contacts, "n_O") @ R_PO.T
     loads = np.einsum("kim,ki->mk", J, normals)  # a_i = J_iᵀ n_i, one column per contact
-    # Σ_i J_iᵀ (−[n_i]×) f_i, using Jᵀ [n]× = (−[n]× J)ᵀ = ((J columns) × n)ᵀ.
-    H[:, ROTATION_SLICE] = -np.einsum("k,kmj->mj", forces,
-                                      cross(normals[:, None, :], -np.swapaxes(J, 1, 2)))
+    # Σ_i J_iᵀ (−[n_i f_i]×): one product with the skew matrices stacked (3n, 3).
+    H[:, ROTATION_SLICE] = J.reshape(3 * n, m).T @ (
+        -skew_stack(normals * forces[:, None])).reshape(3 * n, 3)
     H[:, POSE_DIM + SURFACE_DIM::contact_block_dim(NORMAL_FORCE_DIM)] = loads
     return loads @ forces, H
 
@@ -511,13 +511,6 @@ def contact_frames_P(R_PO: np.ndarray, contacts: Sequence[ContactKinematics]) ->
                             axis=2)
     return np.asarray(R_PO) @ frames
 
-
-def skew_stack(w: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) [w_i]× for the rows of w (n, 3)."""
-    S = np.zeros((w.shape[0], 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    return S
 
 
 def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:

@@ -472,11 +472,11 @@ class InHandFilter:
         # of P go into the new one (left in the old, P would describe other directions).
         chart = contact.T_O.T @ T_old
         contact.friction = chart @ contact.friction
-        start = gm.POSE_DIM + self.block * i
-        rows = start + np.arange(gm.SURFACE_DIM)
-        if self.force_dim == 3:  # [ξ (2), f_n, f_t (2)]: the friction's two rows too
-            rows = np.concatenate([rows, start + gm.SURFACE_DIM + 1 + np.arange(2)])
-        state.P = ekf.transform(state.P, rows, np.kron(np.eye(len(rows) // 2), chart))
+        xi = gm.contact_position_slice(i, self.force_dim)
+        force = gm.contact_force_slice(i, self.force_dim)  # [f_n, f_t (2)] with friction
+        for rows in (np.arange(xi.start, xi.stop), np.arange(force.start + 1, force.stop)):
+            if len(rows):
+                state.P = ekf.transform(state.P, rows, chart)
         # Eq. (11) on a fingertip sphere: the point whose normal opposes the object's. A flat
         # link face has no such unique point; moving it with the estimate would let object
         # and finger point slide together, so it keeps the point found at detection.

@@ -22,6 +22,14 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
+def skew_stack(w: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) [w_i]× for the rows of w (n, 3)."""
+    S = np.zeros((w.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return S
+
+
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
     # Scalars in Python floats: numpy's norm, sin and cos of one number cost microseconds
@@ -30,7 +38,7 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     angle = math.hypot(x, y, z)
     if not math.isfinite(angle):  # as numpy would have it: NaN, not an exception from math
         return np.full((3, 3), np.nan)
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    K = skew((x, y, z))
     if angle < 1e-8:
         return _I3 + K + 0.5 * (K @ K)
     return _I3 + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / angle / angle) * (K @ K)
