@@ -1,7 +1,8 @@
 # Exp. 2 of the paper: a fingertip grasp of a brush. The hand grasps from above (palm down);
 # three fingertips press one face of the handle and the thumb the opposite face. The brush
 # starts off-centre and turns until the fingertip forces balance; its heavy head hangs
-# outside the grasp.
+# outside the grasp. Where it comes to rest, the fingertips sit on the handle's upper edge
+# and the thumb's tip and flat distal link on the bottom face's two edges.
 description: Fingertip grasp of a brush; it turns until the forces balance.
 duration: 2.5
 plant_config:

@@ -28,6 +28,12 @@ PAPER = {
 }
 
 
+# The per-axis errors and σ's (metrics.object_frame_errors) the axes table shows.
+AXIS_KEYS = ("final_rotation_error_O_deg", "final_rotation_sigma_O_deg",
+             "no_tracking_rotation_error_O_deg", "final_position_error_O_mm",
+             "final_position_sigma_O_mm", "no_tracking_position_error_O_mm")
+
+
 def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
     """'0-9' or '0,3,5' or '4' -> list of seeds; errors name ``flag``."""
     expected = f"{flag}: expected non-negative seeds like 0-9 or 1,4, got '{text}'"
@@ -125,7 +131,36 @@ def median_table(summaries: list) -> dict:
             "step_time_ms_median": median("step_time_ms_median"),
             "orientation": "tilt" if "final_tilt_error_deg" in runs[0] else "full",
         }
+        if all(AXIS_KEYS[0] in r for r in runs):
+            # Per axis of O, the median size of the error (and of the filter's 1σ).
+            table[name]["axes"] = {key: np.median(np.abs([r[key] for r in runs]), axis=0).tolist()
+                                   for key in AXIS_KEYS}
     return table
+
+
+def format_axes_table(table: dict) -> str:
+    """Where the final error lies: per axis of the object frame O, EKF |error| (its 1σ) and
+    no tracking, medians over seeds."""
+    def with_sigmas(errors, sigmas, unit):
+        pairs = zip(errors, sigmas, strict=True)
+        return ", ".join(f"{e:.1f} ({s:.1f})" for e, s in pairs) + f" {unit}"
+
+    def plain(errors, unit):
+        return ", ".join(f"{e:.1f}" for e in errors) + f" {unit}"
+
+    lines = ["| scenario | about x_O, y_O, z_O: EKF (1σ) | no tracking "
+             "| along x_O, y_O, z_O: EKF (1σ) | no tracking |",
+             "|---|---|---|---|---|"]
+    for name, row in table.items():
+        if "axes" not in row:
+            continue
+        a = row["axes"]
+        cells = [with_sigmas(a["final_rotation_error_O_deg"], a["final_rotation_sigma_O_deg"], "°"),
+                 plain(a["no_tracking_rotation_error_O_deg"], "°"),
+                 with_sigmas(a["final_position_error_O_mm"], a["final_position_sigma_O_mm"], "mm"),
+                 plain(a["no_tracking_position_error_O_mm"], "mm")]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def format_table(table: dict) -> str:
@@ -160,6 +195,9 @@ def main(argv=None) -> int:
     table = median_table(summaries)
     print(f"Medians over seeds {args.seeds}; orientation of symmetric objects is the tilt.")
     print(format_table(table))
+    print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
+          " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")
+    print(format_axes_table(table))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"medians": table, "runs": summaries}, indent=2) + "\n")

@@ -86,6 +86,27 @@ def tangent_error(X_true: np.ndarray, X_est: np.ndarray) -> np.ndarray:
                            log_so3(X_true[:3, :3] @ X_est[:3, :3].T)])
 
 
+def object_frame_errors(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray) -> dict:
+    """The pose error and the filter's 1σ along each axis of the true object frame O (mm,
+    degrees, [x_O, y_O, z_O]): which directions of the pose the contacts do not hold.
+
+    The error is ``tangent_error`` (in P) turned into O; so is the pose block of P. About a
+    symmetry axis the rotation entry is the spin, which is not estimated.
+    """
+    R_OP = X_true[:3, :3].T
+    error = tangent_error(X_true, X_est)
+
+    def sigmas(block):
+        return np.sqrt(np.maximum(np.diag(R_OP @ block @ R_OP.T), 0.0))
+
+    return {
+        "position_error_O_mm": (1e3 * R_OP @ error[:3]).tolist(),
+        "position_sigma_O_mm": (1e3 * sigmas(P_pose[:3, :3])).tolist(),
+        "rotation_error_O_deg": np.degrees(R_OP @ error[3:]).tolist(),
+        "rotation_sigma_O_deg": np.degrees(sigmas(P_pose[3:, 3:])).tolist(),
+    }
+
+
 def observable_basis(X_est: np.ndarray, axis_O) -> np.ndarray:
     """(6, k) orthonormal basis of the scored pose error directions: all 6, or for a symmetric
     object the 5 without the spin about its axis (unobservable): the translations and two
@@ -234,7 +255,12 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
         "nees_in_95_fraction": float(np.mean((nees_values >= low) & (nees_values <= high))),
         "inside_3sigma_fraction": float(np.mean([within_3sigma(e, S) for e, S in steps])),
     }
+    summary |= {f"final_{key}": value for key, value in
+                object_frame_errors(truth[-1], X_PO_est[-1], P_pose[-1]).items()}
     if X_PO_init is not None:
+        still_O = object_frame_errors(X_PO_true[-1], X_PO_init, np.zeros((6, 6)))
+        summary["no_tracking_position_error_O_mm"] = still_O["position_error_O_mm"]
+        summary["no_tracking_rotation_error_O_deg"] = still_O["rotation_error_O_deg"]
         no_track_position, no_track_orientation = pose_errors(X_PO_true[-1], X_PO_init, axis)
         summary["no_tracking_position_error_mm"] = 1e3 * no_track_position
         summary["no_tracking_orientation_error_deg"] = float(np.degrees(no_track_orientation))

@@ -2,7 +2,7 @@
 
 import pytest
 
-from drake_inhand.evaluate import format_table, median_table, parse_seeds
+from drake_inhand.evaluate import format_axes_table, format_table, median_table, parse_seeds
 
 
 def test_seed_ranges_and_lists():
@@ -36,3 +36,24 @@ def test_medians_are_taken_per_scenario_over_its_seeds():
     assert table["fingertip_grasp"]["orientation"] == "full"
     text = format_table(table)
     assert "| power_grasp | 11.0 mm, 5.0° | 3.0 mm, 1.5° | 22.0 mm, 7.0° → 3.0 mm, 4.0°" in text
+
+
+def test_the_axes_table_shows_per_axis_medians_of_the_error_sizes():
+    runs = []
+    for seed, roll in enumerate([-9.0, 3.0, 12.0]):
+        run = fake_run("fingertip_grasp", seed, 5.0)
+        run["estimator"] |= {
+            "final_rotation_error_O_deg": [roll, 1.0, -2.0],
+            "final_rotation_sigma_O_deg": [20.0, 5.0, 4.0],
+            "no_tracking_rotation_error_O_deg": [-3.0, 2.0, 1.0],
+            "final_position_error_O_mm": [4.0, -1.0, 0.5],
+            "final_position_sigma_O_mm": [20.0, 2.0, 3.0],
+            "no_tracking_position_error_O_mm": [-6.0, 9.0, 1.0],
+        }
+        runs.append(run)
+    table = median_table(runs + [fake_run("power_grasp", 0, 2.0)])
+    assert table["fingertip_grasp"]["axes"]["final_rotation_error_O_deg"] == [9.0, 1.0, 2.0]
+    assert "axes" not in table["power_grasp"]  # a run without the per-axis keys
+    text = format_axes_table(table)
+    assert "| fingertip_grasp | 9.0 (20.0), 1.0 (5.0), 2.0 (4.0) ° | 3.0, 2.0, 1.0 ° " in text
+    assert "power_grasp" not in text

@@ -104,3 +104,24 @@ def test_sigma_along_an_error_is_the_covariance_in_its_direction():
     assert metrics.sigma_along(np.array([0.0, 0.0, -7.0]), S) == pytest.approx(0.5)
     assert metrics.sigma_along(np.array([1.0, 1.0, 0.0]), S) == pytest.approx(np.sqrt(2.5))
     assert metrics.sigma_along(np.zeros(3), S) == pytest.approx(2.0)  # the largest σ
+
+
+def test_object_frame_errors_name_the_object_axis_that_is_off():
+    X_est = pose(3)
+    R_PO = X_est.rotation().matrix()
+    # The truth: 5° about the estimate's x_O and 2 mm along its y_O.
+    X_true = retract(X_est, np.concatenate([2e-3 * R_PO[:, 1], np.radians(5.0) * R_PO[:, 0]]))
+    # The filter is sure of everything but the rotation about x_O (σ 10°) and y_O (σ 3 mm).
+    S_O = np.diag([1e-8, 9e-6, 1e-8, np.radians(10.0) ** 2, 1e-8, 1e-8])
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = R_PO
+    out = metrics.object_frame_errors(X_true.GetAsMatrix4(), X_est.GetAsMatrix4(),
+                                      A @ S_O @ A.T)
+    np.testing.assert_allclose(out["rotation_error_O_deg"], [5.0, 0.0, 0.0], atol=0.05)
+    # In the true frame, turned 5° about x_O from the estimate's: y_O tilts towards z_O.
+    np.testing.assert_allclose(out["position_error_O_mm"],
+                               [0.0, 2.0 * np.cos(np.radians(5.0)),
+                                -2.0 * np.sin(np.radians(5.0))], atol=1e-9)
+    np.testing.assert_allclose(out["rotation_sigma_O_deg"][0], 10.0, rtol=0.01)
+    np.testing.assert_allclose(out["position_sigma_O_mm"][1], 3.0, rtol=0.01)
+    assert max(out["rotation_sigma_O_deg"][1:]) < 0.1 and out["position_sigma_O_mm"][0] < 0.2
