@@ -512,7 +512,6 @@ def contact_frames_P(R_PO: np.ndarray, contacts: Sequence[ContactKinematics]) ->
     return np.asarray(R_PO) @ frames
 
 
-
 def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:
     """(n, 3) [f_n, f_t] clamped to the friction cone: f_n ≥ 0, |f_t| ≤ μ f_n."""
     forces = np.array(forces, dtype=float).reshape(-1, 3)
