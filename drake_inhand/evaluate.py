@@ -65,6 +65,9 @@ class RunJob:
     estimator_scales: dict = dc.field(default_factory=dict)
     duration: float | None = None  # None: the scenario's
     label: str = ""  # the bench's case name
+    # Start the estimate at the true initial pose (P₀ as stated): what the filter's own
+    # models cost, without the vision error.
+    exact_start: bool = False
 
 
 def run_one(job: RunJob) -> dict:
@@ -74,7 +77,10 @@ def run_one(job: RunJob) -> dict:
 
     _, scenario = load_scenario(job.scenario)
     scenario = copy.deepcopy(scenario)
-    scenario.vision.sample_from_seed = True
+    scenario.vision.sample_from_seed = not job.exact_start
+    if job.exact_start:
+        scenario.vision.translation_error = [0.0, 0.0, 0.0]
+        scenario.vision.rotation_error_deg = [0.0, 0.0, 0.0]
     if job.period is not None:
         scenario.estimator.period = job.period
     for field, value in job.faults.items():
@@ -102,10 +108,12 @@ def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> li
         return list(results)
 
 
-def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True) -> list:
+def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True,
+             exact_start=False) -> list:
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
-    work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir))
+    work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir),
+                   exact_start=exact_start)
             for name in names for seed in seeds]
     return run_all(work, processes=jobs, progress=progress)
 
@@ -188,12 +196,18 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     parser.add_argument("--log-dir", type=Path, default=None, help="also save native logs")
     parser.add_argument("--json", type=Path, default=None, help="write summaries and medians")
+    parser.add_argument("--exact-start", action="store_true",
+                        help="start the estimate at the true pose (no vision error, P₀ as "
+                             "stated): the error the filter's own models make")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
     summaries = evaluate(names, parse_seeds(args.seeds), period=args.period, jobs=args.jobs,
-                         log_dir=args.log_dir)
+                         log_dir=args.log_dir, exact_start=args.exact_start)
     table = median_table(summaries)
-    print(f"Medians over seeds {args.seeds}; orientation of symmetric objects is the tilt.")
+    start = ("from the true initial pose (no vision error), so no tracking is how far the "
+             "object moves" if args.exact_start else "from a seeded vision error")
+    print(f"Medians over seeds {args.seeds}, {start}; orientation of symmetric objects is "
+          "the tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")

@@ -1,8 +1,15 @@
-"""The multi-seed evaluation's seed parsing, medians and table."""
+"""The multi-seed evaluation: seed parsing, medians, tables, and where a run starts."""
 
 import pytest
 
-from drake_inhand.evaluate import format_axes_table, format_table, median_table, parse_seeds
+from drake_inhand.evaluate import (
+    RunJob,
+    format_axes_table,
+    format_table,
+    median_table,
+    parse_seeds,
+    run_one,
+)
 
 
 def test_seed_ranges_and_lists():
@@ -57,3 +64,17 @@ def test_the_axes_table_shows_per_axis_medians_of_the_error_sizes():
     text = format_axes_table(table)
     assert "| fingertip_grasp | 9.0 (20.0), 1.0 (5.0), 2.0 (4.0) ° | 3.0, 2.0, 1.0 ° " in text
     assert "power_grasp" not in text
+
+
+def test_an_exact_start_begins_at_the_true_pose_and_a_seeded_one_does_not():
+    # No tracking holds the initial estimate; 50 ms in, the object has not moved, so its
+    # error is the start's error.
+    def start_error(exact_start):
+        summary = run_one(RunJob("power_grasp", 3, duration=0.05, exact_start=exact_start))
+        return (summary["estimator"]["no_tracking_position_error_mm"],
+                summary["estimator"]["no_tracking_orientation_error_deg"])
+
+    position, orientation = start_error(True)
+    assert position < 0.05 and orientation < 0.05
+    position, orientation = start_error(False)
+    assert position > 1.0 and orientation > 0.5
