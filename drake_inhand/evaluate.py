@@ -28,6 +28,10 @@ PAPER = {
 }
 
 
+# Simulator contact models a run may use (Drake's MultibodyPlantConfig.contact_model):
+# strict "hydroelastic" would fail on the hand's rigid–rigid pairs.
+CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
+
 # The per-axis errors and σ's (metrics.object_frame_errors) the axes table shows.
 AXIS_KEYS = ("final_rotation_error_O_deg", "final_rotation_sigma_O_deg",
              "no_tracking_rotation_error_O_deg", "final_position_error_O_mm",
@@ -68,6 +72,8 @@ class RunJob:
     # Start the estimate at the true initial pose (P₀ as stated): what the filter's own
     # models cost, without the vision error.
     exact_start: bool = False
+    # The simulator's contact model in place of the scenario's ("" keeps it).
+    contact_model: str = ""
 
 
 def run_one(job: RunJob) -> dict:
@@ -83,6 +89,8 @@ def run_one(job: RunJob) -> dict:
         scenario.vision.rotation_error_deg = [0.0, 0.0, 0.0]
     if job.period is not None:
         scenario.estimator.period = job.period
+    if job.contact_model:
+        scenario.plant_config.contact_model = job.contact_model
     for field, value in job.faults.items():
         setattr(scenario.sensor.faults, field, value)
     for field, factor in job.estimator_scales.items():
@@ -109,11 +117,11 @@ def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> li
 
 
 def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True,
-             exact_start=False) -> list:
+             exact_start=False, contact_model="") -> list:
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
     work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir),
-                   exact_start=exact_start)
+                   exact_start=exact_start, contact_model=contact_model)
             for name in names for seed in seeds]
     return run_all(work, processes=jobs, progress=progress)
 
@@ -199,15 +207,19 @@ def main(argv=None) -> int:
     parser.add_argument("--exact-start", action="store_true",
                         help="start the estimate at the true pose (no vision error, P₀ as "
                              "stated): the error the filter's own models make")
+    parser.add_argument("--contact-model", choices=CONTACT_MODELS, default="",
+                        help="the simulator's contact model in place of each scenario's")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
     summaries = evaluate(names, parse_seeds(args.seeds), period=args.period, jobs=args.jobs,
-                         log_dir=args.log_dir, exact_start=args.exact_start)
+                         log_dir=args.log_dir, exact_start=args.exact_start,
+                         contact_model=args.contact_model)
     table = median_table(summaries)
     start = ("from the true initial pose (no vision error), so no tracking is how far the "
              "object moves" if args.exact_start else "from a seeded vision error")
-    print(f"Medians over seeds {args.seeds}, {start}; orientation of symmetric objects is "
-          "the tilt.")
+    contact = f", simulated with {args.contact_model} contact" if args.contact_model else ""
+    print(f"Medians over seeds {args.seeds}, {start}{contact}; orientation of symmetric "
+          "objects is the tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")

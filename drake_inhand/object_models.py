@@ -17,6 +17,11 @@ OBJECTS_DIR = Path(__file__).resolve().parents[1] / "models" / "objects"
 
 # Friction of the object surfaces (rubber-like fingertips on plastic).
 MU = 1.0
+# Hydroelastic properties, used only by scenarios whose simulator contact model is
+# hydroelastic: the objects are compliant (hard plastic or wood under a rubber-like skin) and
+# the hand rigid. Point contact, the default, ignores them.
+HYDROELASTIC_MODULUS = 5e6  # Pa
+HYDROELASTIC_RESOLUTION = 0.01  # m, edge length of the compliant volume mesh
 
 
 @dc.dataclass(frozen=True)
@@ -116,9 +121,12 @@ def _inertia_xml(mass: float, inertia: np.ndarray, p_OCm=(0.0, 0.0, 0.0)) -> str
       </inertial>"""
 
 
-_FRICTION = f"""<drake:proximity_properties>
+_PROXIMITY = f"""<drake:proximity_properties>
             <drake:mu_dynamic>{MU}</drake:mu_dynamic>
             <drake:mu_static>{MU}</drake:mu_static>
+            <drake:compliant_hydroelastic/>
+            <drake:hydroelastic_modulus>{HYDROELASTIC_MODULUS:g}</drake:hydroelastic_modulus>
+            <drake:mesh_resolution_hint>{HYDROELASTIC_RESOLUTION:g}</drake:mesh_resolution_hint>
           </drake:proximity_properties>"""
 
 
@@ -149,7 +157,7 @@ def bottle_files(mass: float = 0.25) -> dict[str, str]:
       </visual>
       <collision name="collision">
         <geometry><mesh><uri>{uri}</uri></mesh></geometry>
-        {_FRICTION}
+        {_PROXIMITY}
       </collision>"""
     return {"bottle.obj": obj_text(vertices, faces), "bottle.sdf": _sdf("bottle", body)}
 
@@ -179,7 +187,7 @@ def composite_files(name: str, parts: list[BoxPart]) -> dict[str, str]:
       <collision name="{p.name}">
         {pose}
         {box}
-        {_FRICTION}
+        {_PROXIMITY}
       </collision>""")
     return {f"{name}.sdf": _sdf(name, _inertia_xml(mass, inertia) + "".join(elements))}
 

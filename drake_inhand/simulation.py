@@ -223,7 +223,7 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
 
     links = collision_bodies(plant, scene_graph, hand_instance)
     truth = builder.AddNamedSystem("ground_truth", GroundTruthSampler(
-        palm_body, object_body, links, sensor_config.rate_hz))
+        plant, palm_body, object_body, links, sensor_config.rate_hz))
     builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
     builder.Connect(plant.get_contact_results_output_port(),
                     truth.GetInputPort("contact_results"))

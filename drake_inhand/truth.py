@@ -10,22 +10,31 @@ from pydrake.systems.framework import LeafSystem
 
 
 def contact_links(contact_results: ContactResults, object_body_index, link_indices,
-                  min_force: float = 1e-6) -> np.ndarray:
+                  geometry_bodies: dict, min_force: float = 1e-6) -> np.ndarray:
     """(L,) bool: which of the hand links ``link_indices`` push on the object.
 
-    A link counts when a point pair between it and the object carries more than
-    ``min_force`` newtons (DESIGN.md 8: link in contact = non-zero contact force).
+    A link counts when a point pair or a hydroelastic contact surface between it and the
+    object carries more than ``min_force`` newtons (DESIGN.md 8: link in contact = non-zero
+    contact force). ``geometry_bodies`` maps the collision geometries of the object and the
+    links to their bodies' indices: a contact surface names geometries, not bodies.
     """
     touching = np.zeros(len(link_indices), dtype=bool)
     position = {index: i for i, index in enumerate(link_indices)}
-    for k in range(contact_results.num_point_pair_contacts()):
-        info = contact_results.point_pair_contact_info(k)
-        if np.linalg.norm(info.contact_force()) <= min_force:
-            continue
-        a, b = info.bodyA_index(), info.bodyB_index()
+
+    def mark(a, b):
         other = b if a == object_body_index else a if b == object_body_index else None
         if other in position:
             touching[position[other]] = True
+
+    for k in range(contact_results.num_point_pair_contacts()):
+        info = contact_results.point_pair_contact_info(k)
+        if np.linalg.norm(info.contact_force()) > min_force:
+            mark(info.bodyA_index(), info.bodyB_index())
+    for k in range(contact_results.num_hydroelastic_contacts()):
+        info = contact_results.hydroelastic_contact_info(k)
+        if np.linalg.norm(info.F_Ac_W().translational()) > min_force:
+            surface = info.contact_surface()
+            mark(geometry_bodies.get(surface.id_M()), geometry_bodies.get(surface.id_N()))
     return touching
 
 
@@ -46,11 +55,13 @@ class GroundTruthSampler(LeafSystem):
         - in_contact
     """
 
-    def __init__(self, palm_body, object_body, link_bodies, rate_hz: float):
+    def __init__(self, plant, palm_body, object_body, link_bodies, rate_hz: float):
         super().__init__()
         self._palm_index = palm_body.index()
         self._object_index = object_body.index()
         self._link_indices = [body.index() for body in link_bodies]
+        self._geometry_bodies = {geometry: body.index() for body in [object_body, *link_bodies]
+                                 for geometry in plant.GetCollisionGeometriesForBody(body)}
         self._poses_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()]))
         self._contacts_port = self.DeclareAbstractInputPort(
@@ -70,7 +81,7 @@ class GroundTruthSampler(LeafSystem):
         X_PO = poses[int(self._palm_index)].inverse() @ poses[int(self._object_index)]
         discrete_state.set_value(self._pose_state, X_PO.GetAsMatrix4().ravel())
         touching = contact_links(self._contacts_port.Eval(context), self._object_index,
-                                 self._link_indices)
+                                 self._link_indices, self._geometry_bodies)
         discrete_state.set_value(self._contact_state, touching.astype(float))
 
     def _calc_pose(self, context, output):

@@ -78,3 +78,15 @@ def test_an_exact_start_begins_at_the_true_pose_and_a_seeded_one_does_not():
     assert position < 0.05 and orientation < 0.05
     position, orientation = start_error(False)
     assert position > 1.0 and orientation > 0.5
+
+
+def test_the_contact_model_option_replaces_the_scenarios_contact_model():
+    # By 0.8 s the fingertips press the brush: the two contact models move it differently.
+    def final_true_pose(contact_model):
+        summary = run_one(RunJob("fingertip_grasp", 0, duration=0.8,
+                                 contact_model=contact_model))
+        return summary["truth"]["displacement_mm"], summary["truth"]["rotation_deg"]
+
+    assert final_true_pose("") == final_true_pose("point")
+    assert final_true_pose("hydroelastic_with_fallback") != pytest.approx(
+        final_true_pose("point"), abs=0.05)

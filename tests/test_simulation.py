@@ -342,3 +342,28 @@ def test_quasi_static_residual_is_the_inertia_of_the_step(pressing_power_grasp):
     # Measured 4e-7 N·m over the whole run (SAP's solver tolerance), against torques and
     # inertial terms of 0.7 N·m while the fingers close.
     assert np.abs(residual).max() < 2e-6
+
+
+def test_a_hydroelastic_simulator_makes_contact_surfaces_and_the_truth_counts_them():
+    # The objects are compliant and the hand's collisions rigid hydroelastic; the truth
+    # sampler must see those contacts (contact surfaces name geometries, not bodies).
+    name, scenario = load_scenario("fingertip_grasp")
+    scenario = copy.deepcopy(scenario)
+    scenario.plant_config.contact_model = "hydroelastic_with_fallback"
+    sim = build_simulation(scenario, seed=0, with_estimator=False)
+    context = sim.diagram.CreateDefaultContext()
+    simulator = Simulator(sim.diagram, context)
+    simulator.AdvanceTo(1.0)
+    plant_context = sim.plant.GetMyContextFromRoot(context)
+    results = sim.plant.get_contact_results_output_port().Eval(plant_context)
+    assert results.num_point_pair_contacts() == 0
+    inspector = sim.scene_graph.model_inspector()
+    surfaces = [results.hydroelastic_contact_info(k).contact_surface()
+                for k in range(results.num_hydroelastic_contacts())]
+    bodies = {sim.plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
+              for surface in surfaces for g in (surface.id_M(), surface.id_N())}
+    pressing = sorted(bodies & set(sim.link_names))
+    assert len(pressing) >= 3 and "link_3.0_tip" in pressing
+    touching = sim.truth.GetOutputPort("in_contact").Eval(
+        sim.truth.GetMyContextFromRoot(context))
+    assert sorted(np.array(sim.link_names)[touching > 0.5]) == pressing
