@@ -195,3 +195,19 @@ def test_step_time_benchmark_reports_the_median_over_runs_of_each_runs_median():
     empty = over_runs("replay_step_time", [runs[0], np.array([])])
     assert empty == {"replay_step_time_ms_median": None, "replay_step_time_ms_p95": None,
                      "replay_step_time_ms_run_medians": None}
+
+
+def test_a_bench_with_another_contact_model_says_so_and_never_writes_the_readme(tmp_path):
+    args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--faults", "--periods",
+            "--duration", "0.8", "--quiet", "--contact-model", "hydroelastic_with_fallback"]
+    assert bench.main(args + ["--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "bench.json").read_text())
+    assert data["config"]["contact_model"] == "hydroelastic_with_fallback"
+    assert "simulated with hydroelastic_with_fallback contact" in (
+        tmp_path / "bench.md").read_text()
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{bench.README_BEGIN}\n{bench.README_END}\n")
+    with pytest.raises(ValueError, match="--readme takes the scenarios' own contact model"):
+        bench.main(args + ["--readme", str(readme)])
+    with pytest.raises(ValueError, match="--long-run simulates with its scenario's"):
+        bench.main(["--long-run", "10", "--contact-model", "hydroelastic_with_fallback"])
