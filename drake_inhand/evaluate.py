@@ -1,7 +1,8 @@
 """Multi-seed evaluation: each scenario over seeds, the estimator in the loop, medians.
 
 Each seed draws its own sensor noise and its own "vision" error (from the scenario's stated
-σ), so the table shows what a user should expect, not one lucky run.
+σ; none with ``--exact-start``), so the table shows what a user should expect, not one lucky
+run.
 
     drake-inhand evaluate --seeds 0-9 --json out/evaluate.json
 """
@@ -18,7 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_inhand.scenario import load_scenario, scenario_names, validate_scenario
+from drake_inhand.scenario import (
+    CONTACT_MODELS,
+    load_scenario,
+    scenario_names,
+    validate_scenario,
+)
 
 # The paper's results (Pfanne & Chalon, Exp. 1-3): final error in mm and degrees.
 PAPER = {
@@ -27,10 +33,6 @@ PAPER = {
     "inhand_rotation": {"no_tracking": (None, None), "ekf": (2.0, 2.0)},
 }
 
-
-# Simulator contact models a run may use (Drake's MultibodyPlantConfig.contact_model):
-# strict "hydroelastic" would fail on the hand's rigid–rigid pairs.
-CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
 
 # The per-axis errors and σ's (metrics.object_frame_errors) the axes table shows.
 AXIS_KEYS = ("final_rotation_error_O_deg", "final_rotation_sigma_O_deg",
@@ -100,7 +102,8 @@ def run_one(job: RunJob) -> dict:
                             progress=False)
     if job.log_dir is not None:
         save_native_log(Path(job.log_dir) / f"{job.scenario}_seed{job.seed}.npz", result.log)
-    return result.summary() | {"case": job.label}
+    return result.summary() | {"case": job.label, "exact_start": job.exact_start,
+                               "contact_model": scenario.plant_config.contact_model}
 
 
 def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> list:

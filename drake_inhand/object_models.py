@@ -18,8 +18,8 @@ OBJECTS_DIR = Path(__file__).resolve().parents[1] / "models" / "objects"
 # Friction of the object surfaces (rubber-like fingertips on plastic).
 MU = 1.0
 # Hydroelastic properties, used only by scenarios whose simulator contact model is
-# hydroelastic: the objects are compliant (hard plastic or wood under a rubber-like skin) and
-# the hand rigid. Point contact, the default, ignores them.
+# hydroelastic: the hand is rigid, and the compliance of a contact (the fingertips' rubber
+# included) is lumped into the object. Point contact, the default, ignores them.
 HYDROELASTIC_MODULUS = 5e6  # Pa
 HYDROELASTIC_RESOLUTION = 0.01  # m, edge length of the compliant volume mesh
 

@@ -22,6 +22,11 @@ from drake_inhand.sensors import JointSensorConfig
 DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
 
 
+# Simulator contact models a scenario may use (Drake's MultibodyPlantConfig.contact_model).
+# Strict "hydroelastic" fails on the hand's rigid–rigid pairs (palm and thumb base).
+CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
+
+
 def _default_plant_config() -> MultibodyPlantConfig:
     # SAP is the only discrete solver that honours the joints' PD controllers (DESIGN.md 9).
     return MultibodyPlantConfig(
@@ -194,6 +199,9 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
     step = scenario.plant_config.time_step
     _require(0.001 <= step <= 0.005, where, "plant_config.time_step",
              f"must be 1–5 ms for the SAP grasp to hold, got {step} s")
+    _require(scenario.plant_config.contact_model in CONTACT_MODELS, where,
+             "plant_config.contact_model",
+             f"must be one of {CONTACT_MODELS}, got '{scenario.plant_config.contact_model}'")
     _require(scenario.plant_config.use_sampled_output_ports, where,
              "plant_config.use_sampled_output_ports",
              "must be true: the sensor and truth samplers count on it to pair each sample "

@@ -198,16 +198,30 @@ def test_step_time_benchmark_reports_the_median_over_runs_of_each_runs_median():
 
 
 def test_a_bench_with_another_contact_model_says_so_and_never_writes_the_readme(tmp_path):
-    args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--faults", "--periods",
-            "--duration", "0.8", "--quiet", "--contact-model", "hydroelastic_with_fallback"]
+    args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--fault-seeds", "0", "--faults",
+            "spikes", "--speed-seeds", "0", "--periods", "0.05", "--duration", "0.8", "--quiet",
+            "--contact-model", "hydroelastic_with_fallback"]
     assert bench.main(args + ["--out", str(tmp_path)]) == 0
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["config"]["contact_model"] == "hydroelastic_with_fallback"
-    assert "simulated with hydroelastic_with_fallback contact" in (
-        tmp_path / "bench.md").read_text()
+    # Every run (clean, fault and speed) was simulated with it.
+    assert [r["contact_model"] for r in data["runs"] + data["speed_runs"]] == [
+        "hydroelastic_with_fallback"] * 3
+    assert (tmp_path / "bench.md").read_text().count(
+        "simulated with hydroelastic_with_fallback contact") == 3  # accuracy, faults, speed
     readme = tmp_path / "README.md"
     readme.write_text(f"{bench.README_BEGIN}\n{bench.README_END}\n")
     with pytest.raises(ValueError, match="--readme takes the scenarios' own contact model"):
         bench.main(args + ["--readme", str(readme)])
     with pytest.raises(ValueError, match="--long-run simulates with its scenario's"):
         bench.main(["--long-run", "10", "--contact-model", "hydroelastic_with_fallback"])
+
+
+def test_a_calibration_with_another_contact_model_runs_every_k_with_it(tmp_path):
+    assert bench.main(["--calibrate", "--scenarios", "fingertip_grasp", "--seeds", "100",
+                       "--ks", "4", "8", "--duration", "0.3", "--quiet", "--out",
+                       str(tmp_path), "--contact-model", "hydroelastic_with_fallback"]) == 0
+    data = json.loads((tmp_path / "calibration.json").read_text())
+    assert [r["contact_model"] for r in data["runs"]] == ["hydroelastic_with_fallback"] * 2
+    assert "simulated with hydroelastic_with_fallback contact" in (
+        tmp_path / "calibration.md").read_text()

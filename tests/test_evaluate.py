@@ -4,6 +4,7 @@ import pytest
 
 from drake_inhand.evaluate import (
     RunJob,
+    evaluate,
     format_axes_table,
     format_table,
     median_table,
@@ -82,11 +83,17 @@ def test_an_exact_start_begins_at_the_true_pose_and_a_seeded_one_does_not():
 
 def test_the_contact_model_option_replaces_the_scenarios_contact_model():
     # By 0.8 s the fingertips press the brush: the two contact models move it differently.
-    def final_true_pose(contact_model):
-        summary = run_one(RunJob("fingertip_grasp", 0, duration=0.8,
-                                 contact_model=contact_model))
-        return summary["truth"]["displacement_mm"], summary["truth"]["rotation_deg"]
+    runs = {model: run_one(RunJob("fingertip_grasp", 0, duration=0.8, contact_model=model))
+            for model in ("", "hydroelastic_with_fallback")}
+    assert runs[""]["contact_model"] == "point"  # the scenario's own
+    assert runs["hydroelastic_with_fallback"]["contact_model"] == "hydroelastic_with_fallback"
+    moved = {model: (run["truth"]["displacement_mm"], run["truth"]["rotation_deg"])
+             for model, run in runs.items()}
+    assert moved["hydroelastic_with_fallback"] != pytest.approx(moved[""], abs=0.05)
 
-    assert final_true_pose("") == final_true_pose("point")
-    assert final_true_pose("hydroelastic_with_fallback") != pytest.approx(
-        final_true_pose("point"), abs=0.05)
+
+def test_evaluate_passes_its_options_to_every_run():
+    runs = evaluate(["fingertip_grasp"], [0, 1], jobs=1, progress=False, exact_start=True,
+                    contact_model="hydroelastic_with_fallback", period=0.05)
+    assert [(r["seed"], r["exact_start"], r["contact_model"]) for r in runs] == [
+        (0, True, "hydroelastic_with_fallback"), (1, True, "hydroelastic_with_fallback")]

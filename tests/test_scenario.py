@@ -164,6 +164,11 @@ def set_attribute(getter, name, value):
             ["plant_config.time_step", "0.02"],
             id="time step too long for SAP",
         ),
+        pytest.param(
+            set_attribute(lambda s: s.plant_config, "contact_model", "hydroelastic"),
+            ["plant_config.contact_model", "'hydroelastic'", "hydroelastic_with_fallback"],
+            id="strict hydroelastic, which fails on the hand's rigid pairs",
+        ),
     ],
 )
 def test_bad_values_name_file_and_field(tmp_path, change, names):
