@@ -71,8 +71,8 @@ class RunJob:
     estimator_scales: dict = dc.field(default_factory=dict)
     duration: float | None = None  # None: the scenario's
     label: str = ""  # the bench's case name
-    # Start the estimate at the true initial pose (P₀ as stated): what the filter's own
-    # models cost, without the vision error.
+    # Start the estimate at the true initial pose (P₀ as stated): the error that does not
+    # come from the vision estimate.
     exact_start: bool = False
     # The simulator's contact model in place of the scenario's ("" keeps it).
     contact_model: str = ""
@@ -104,6 +104,11 @@ def run_one(job: RunJob) -> dict:
         save_native_log(Path(job.log_dir) / f"{job.scenario}_seed{job.seed}.npz", result.log)
     return result.summary() | {"case": job.label, "exact_start": job.exact_start,
                                "contact_model": scenario.plant_config.contact_model}
+
+
+def simulated_with(contact_model: str) -> str:
+    """', simulated with X contact' for a replaced contact model ('' keeps the scenario's)."""
+    return f", simulated with {contact_model} contact" if contact_model else ""
 
 
 def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> list:
@@ -209,7 +214,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write summaries and medians")
     parser.add_argument("--exact-start", action="store_true",
                         help="start the estimate at the true pose (no vision error, P₀ as "
-                             "stated): the error the filter's own models make")
+                             "stated): the error that does not come from the vision estimate")
     parser.add_argument("--contact-model", choices=CONTACT_MODELS, default="",
                         help="the simulator's contact model in place of each scenario's")
     args = parser.parse_args(argv)
@@ -220,9 +225,8 @@ def main(argv=None) -> int:
     table = median_table(summaries)
     start = ("from the true initial pose (no vision error), so no tracking is how far the "
              "object moves" if args.exact_start else "from a seeded vision error")
-    contact = f", simulated with {args.contact_model} contact" if args.contact_model else ""
-    print(f"Medians over seeds {args.seeds}, {start}{contact}; orientation of symmetric "
-          "objects is the tilt.")
+    print(f"Medians over seeds {args.seeds}, {start}{simulated_with(args.contact_model)}; "
+          "orientation of symmetric objects is the tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")
