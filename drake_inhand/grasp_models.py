@@ -210,11 +210,15 @@ def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | No
 
 def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -> int:
     if contacts:
-        m = contacts[0].num_joints
-        for i, contact in enumerate(contacts):
-            if contact.num_joints != m:
-                raise ValueError(f"contact {i}: J_PCf has {contact.num_joints} columns, "
-                                 f"contact 0 has {m}; all contacts need the hand's m joints")
+        if isinstance(contacts, ContactSet):
+            # Its stacked J exists only if every contact's J has one shape (np.stack checks).
+            m = contacts.stacked("J_PCf").shape[2]
+        else:
+            m = contacts[0].num_joints
+            for i, contact in enumerate(contacts):
+                if contact.num_joints != m:
+                    raise ValueError(f"contact {i}: J_PCf has {contact.num_joints} columns, "
+                                     f"contact 0 has {m}; all contacts need the hand's m joints")
         if num_joints is not None and num_joints != m:
             raise ValueError(f"num_joints = {num_joints}, but J_PCf has {m} columns")
         return m

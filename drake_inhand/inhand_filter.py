@@ -122,6 +122,20 @@ class FilterState:
         return RigidTransform(RotationMatrix(self.R_PO), self.p_PO)
 
 
+def surface_at_pose(state: FilterState, contacts) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) normals n_P and (n, 3) object contact points c_o of the contacts at the state's
+    pose. Slip and the position model need them at one pose: a ContactSet keeps them until
+    the pose arrays are replaced (the filter never writes into them)."""
+    cache = contacts.__dict__.get("_at_pose") if isinstance(contacts, gm.ContactSet) else None
+    if cache is not None and cache[0] is state.R_PO and cache[1] is state.p_PO:
+        return cache[2], cache[3]
+    normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
+    c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
+    if isinstance(contacts, gm.ContactSet):
+        contacts.__dict__["_at_pose"] = (state.R_PO, state.p_PO, normals, c_o)
+    return normals, c_o
+
+
 def _shallow_copy(value):
     clone = object.__new__(type(value))
     clone.__dict__.update(value.__dict__)
@@ -237,7 +251,7 @@ class InHandFilter:
         contacts = self.kinematics(state)
         if self.handle_slip(state, contacts):
             contacts = self.kinematics(state)
-        self.update(state, q, tau_ext, contacts)
+        self.update(state, tau_ext, contacts)
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
         contacts = self.drop_contacts(state, t, contacts, tau_ext)
@@ -334,9 +348,8 @@ class InHandFilter:
         if not contacts:
             return False
         slipped = False
-        normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
-        mismatch = gm.finger_points(contacts) - gm.object_contact_points(
-            state.R_PO, state.p_PO, contacts)
+        normals, c_o = surface_at_pose(state, contacts)
+        mismatch = gm.finger_points(contacts) - c_o
         tangential = mismatch - np.einsum("ki,ki->k", mismatch, normals)[:, None] * normals
         far = np.einsum("ki,ki->k", tangential, tangential) > self.config.slip_distance**2
         for i in np.flatnonzero(far):
@@ -351,7 +364,7 @@ class InHandFilter:
             slipped = True
         return slipped
 
-    def update(self, state: FilterState, q: np.ndarray, tau_ext: np.ndarray, contacts) -> None:
+    def update(self, state: FilterState, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
             return
         J = gm.stacked_jacobian(contacts)
@@ -383,7 +396,7 @@ class InHandFilter:
             return
         state.consecutive_rejections = 0
         state.P = result.P
-        self.apply_correction(state, result.delta, q, contacts)
+        self.apply_correction(state, result.delta, contacts)
 
     def torque_model(self, state: FilterState, contacts):
         """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""
@@ -405,11 +418,10 @@ class InHandFilter:
         "at_measurement": the same mismatch in joint space, J⁺ (c_f − c_o), R = σ_q² I.
         """
         if self.config.position_model == "cartesian":
-            c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
+            normals, c_o = surface_at_pose(state, contacts)
             nu = (gm.finger_points(contacts) - c_o).ravel()
             H = gm.object_contact_points_jacobian(state.R_PO, contacts, self.force_dim)
             R = self.r_q * J @ J.T
-            normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
             blocks = self.contact_point_covariance([c.link for c in state.contacts], normals)
             n = len(blocks)
             # Each contact's 3×3 block on the diagonal of R, all at once: R as (n, 3, n, 3).
@@ -431,12 +443,11 @@ class InHandFilter:
         flat[sphere] = config.sigma_contact_position**2 * np.eye(3)
         return self.model_error_scale * flat
 
-    def apply_correction(self, state: FilterState, delta: np.ndarray, q: np.ndarray,
-                         contacts) -> None:
+    def apply_correction(self, state: FilterState, delta: np.ndarray, contacts) -> None:
         state.p_PO = state.p_PO + delta[:3]
         state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
-        self.model.set_configuration(q, state.X_PO)
+        self.model.set_object_pose(state.X_PO)
         blocks = delta[6:].reshape(len(state.contacts), self.block)
         if self.force_dim == 3:
             forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
@@ -499,9 +510,8 @@ class InHandFilter:
         if not state.contacts:
             return contacts
         forces = np.array([c.force for c in state.contacts])
-        normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
+        normals, c_o = surface_at_pose(state, contacts)
         J = gm.stacked(contacts, "J_PCf")
-        c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
         gaps = cd.contact_gap(gm.finger_points(contacts), c_o, normals)
         d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
         weights = cd.contact_weight(forces, gaps, d_floor)

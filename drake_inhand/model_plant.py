@@ -138,6 +138,10 @@ class EstimatorModel:
     def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
         """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
         self._plant.SetPositions(self._plant_context, self._hand, q)
+        self.set_object_pose(X_PO)
+
+    def set_object_pose(self, X_PO: RigidTransform) -> None:
+        """The object pose X_PO alone, the joint angles kept."""
         self._plant.SetFreeBodyPose(self._plant_context, self._object_body, X_PO)
 
     def R_PL(self, link: int) -> np.ndarray:
