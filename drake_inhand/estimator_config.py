@@ -1,6 +1,7 @@
 """Settings of the InHandPoseEstimator, all SI, nested in a scenario as ``estimator:``."""
 
 import dataclasses as dc
+import math
 
 DETECTION_TORQUES = ("residual", "raw")
 CONTACT_FORCE_MODELS = ("normal", "hard_finger")
@@ -144,3 +145,30 @@ class EstimatorConfig:
         require(self.torque_input.kind in ("", "actuator", "external"), "torque_input.kind",
                 f"must be '', 'actuator' or 'external', got '{self.torque_input.kind}'")
         require(self.torque_input.sign in (1.0, -1.0), "torque_input.sign", "must be +1 or -1")
+
+
+def parse_override(text: str, where: str = "--estimator") -> tuple[str, object]:
+    """'FIELD=VALUE' -> (field, value) for a scalar field of EstimatorConfig, the value in the
+    field's type (bool: true/false); errors name ``where`` and what was expected. The
+    range of the value is checked by ``EstimatorConfig.validate`` once it is set."""
+    types = {f.name: f.type for f in dc.fields(EstimatorConfig)
+             if f.type in (bool, int, float, str)}
+    field, separator, raw = text.partition("=")
+    field = field.strip()
+    if not separator or field not in types:
+        raise ValueError(f"{where}: expected FIELD=VALUE with FIELD one of "
+                         f"{', '.join(sorted(types))}; got '{text}'")
+    kind, raw = types[field], raw.strip()
+    if kind is bool:
+        if raw.lower() not in ("true", "false"):
+            raise ValueError(f"{where} {field}: expected true or false, got '{raw}'")
+        return field, raw.lower() == "true"
+    if kind is str:
+        return field, raw
+    try:
+        value = kind(raw)
+    except ValueError:
+        raise ValueError(f"{where} {field}: expected {kind.__name__}, got '{raw}'") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{where} {field}: expected a finite number, got '{raw}'")
+    return field, value

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.estimator_config import parse_override
 from drake_inhand.scenario import (
     CONTACT_MODELS,
     load_scenario,
@@ -76,6 +77,8 @@ class RunJob:
     exact_start: bool = False
     # The simulator's contact model in place of the scenario's ("" keeps it).
     contact_model: str = ""
+    # EstimatorConfig fields set to these values (evaluate --estimator FIELD=VALUE).
+    estimator_overrides: dict = dc.field(default_factory=dict)
 
 
 def run_one(job: RunJob) -> dict:
@@ -97,13 +100,16 @@ def run_one(job: RunJob) -> dict:
         setattr(scenario.sensor.faults, field, value)
     for field, factor in job.estimator_scales.items():
         setattr(scenario.estimator, field, getattr(scenario.estimator, field) * factor)
+    for field, value in job.estimator_overrides.items():
+        setattr(scenario.estimator, field, value)
     validate_scenario(scenario, f"{job.scenario} ({job.label or 'evaluate'})")
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
                             progress=False)
     if job.log_dir is not None:
         save_native_log(Path(job.log_dir) / f"{job.scenario}_seed{job.seed}.npz", result.log)
     return result.summary() | {"case": job.label, "exact_start": job.exact_start,
-                               "contact_model": scenario.plant_config.contact_model}
+                               "contact_model": scenario.plant_config.contact_model,
+                               "estimator_overrides": dict(job.estimator_overrides)}
 
 
 def simulated_with(contact_model: str) -> str:
@@ -125,11 +131,12 @@ def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> li
 
 
 def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True,
-             exact_start=False, contact_model="") -> list:
+             exact_start=False, contact_model="", estimator_overrides=None) -> list:
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
     work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir),
-                   exact_start=exact_start, contact_model=contact_model)
+                   exact_start=exact_start, contact_model=contact_model,
+                   estimator_overrides=dict(estimator_overrides or {}))
             for name in names for seed in seeds]
     return run_all(work, processes=jobs, progress=progress)
 
@@ -217,16 +224,30 @@ def main(argv=None) -> int:
                              "stated): the error that does not come from the vision estimate")
     parser.add_argument("--contact-model", choices=CONTACT_MODELS, default="",
                         help="the simulator's contact model in place of each scenario's")
+    parser.add_argument("--estimator", action="append", default=[], metavar="FIELD=VALUE",
+                        help="set an estimator setting (SI) in every scenario, e.g. "
+                             "q_contact_position=0; repeatable")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
-    summaries = evaluate(names, parse_seeds(args.seeds), period=args.period, jobs=args.jobs,
+    try:
+        overrides = dict(parse_override(text) for text in args.estimator)
+        seeds = parse_seeds(args.seeds)
+        for name in names:  # out-of-range values fail here, before any run starts
+            _, scenario = load_scenario(name)
+            for field, value in overrides.items():
+                setattr(scenario.estimator, field, value)
+            validate_scenario(scenario, f"{name} with --estimator {' '.join(args.estimator)}")
+    except ValueError as error:
+        parser.error(str(error))
+    summaries = evaluate(names, seeds, period=args.period, jobs=args.jobs,
                          log_dir=args.log_dir, exact_start=args.exact_start,
-                         contact_model=args.contact_model)
+                         contact_model=args.contact_model, estimator_overrides=overrides)
     table = median_table(summaries)
     start = ("from the true initial pose (no vision error), so no tracking is how far the "
              "object moves" if args.exact_start else "from a seeded vision error")
-    print(f"Medians over seeds {args.seeds}, {start}{simulated_with(args.contact_model)}; "
-          "orientation of symmetric objects is the tilt.")
+    settings = "".join(f", estimator {field} = {value}" for field, value in overrides.items())
+    print(f"Medians over seeds {args.seeds}, {start}{simulated_with(args.contact_model)}"
+          f"{settings}; orientation of symmetric objects is the tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")

@@ -2,6 +2,7 @@
 
 import pytest
 
+from drake_inhand.estimator_config import parse_override
 from drake_inhand.evaluate import (
     RunJob,
     evaluate,
@@ -97,3 +98,25 @@ def test_evaluate_passes_its_options_to_every_run():
                     contact_model="hydroelastic_with_fallback", period=0.05)
     assert [(r["seed"], r["exact_start"], r["contact_model"]) for r in runs] == [
         (0, True, "hydroelastic_with_fallback"), (1, True, "hydroelastic_with_fallback")]
+
+
+def test_estimator_overrides_are_parsed_in_the_fields_type_and_bad_ones_named():
+    assert parse_override("q_contact_position=0") == ("q_contact_position", 0.0)
+    assert parse_override("max_consecutive_rejections=5") == ("max_consecutive_rejections", 5)
+    assert parse_override("torques_inform_pose=False") == ("torques_inform_pose", False)
+    assert parse_override("detection_torque=raw") == ("detection_torque", "raw")
+    for text, message in (("q_contact=1", "FIELD one of"), ("rho_plus", "FIELD=VALUE"),
+                          ("rho_plus=many", "rho_plus: expected float"),
+                          ("rho_plus=nan", "finite"), ("enabled=yes", "true or false"),
+                          ("torque_input=1", "FIELD one of")):
+        with pytest.raises(ValueError, match=message):
+            parse_override(text)
+
+
+def test_an_estimator_override_reaches_every_run_and_its_summary():
+    # By 0.8 s the power grasp has contacts; a detection threshold no force reaches adds none.
+    runs = evaluate(["power_grasp"], [0, 1], jobs=1, progress=False,
+                    estimator_overrides={"rho_plus": 1e9}) + [
+        run_one(RunJob("power_grasp", 0, duration=0.8))]
+    assert [r["estimator_overrides"] for r in runs] == [{"rho_plus": 1e9}] * 2 + [{}]
+    assert [r["estimator"]["contacts_added"] > 0 for r in runs] == [False, False, True]
