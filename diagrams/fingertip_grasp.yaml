@@ -61,9 +61,10 @@ sensor:
   sigma_tau: 0.02
   torque_kind: actuator
 estimator:
-  # The fingertips stick where they touch (the motion model (6) assumes so): a contact's
-  # surface position has no process noise and moves only when the torques and positions
-  # say so, or by re-anchoring when the finger slips. Anchors that slide freely (the
-  # default, for a power grasp whose links roll around the object as they wrap) leave the
-  # brush free to drift along its flat faces (README, "Contacts that stick").
+  # The contacts stick where they touch (the motion model (6) assumes so): a contact's
+  # place on the object has no process noise and moves only when the measurements say so,
+  # or by re-anchoring when the finger slips. Anchors that slide (the default: a power
+  # grasp's links roll around the object as they wrap, and the in-hand rotation rolls the
+  # brush between the fingertips) leave this brush free to drift along its flat faces
+  # (README, "Contacts that stick").
   q_contact_position: 0.0
