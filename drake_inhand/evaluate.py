@@ -231,6 +231,8 @@ def main(argv=None) -> int:
     names = args.scenarios or scenario_names()
     try:
         overrides = dict(parse_override(text) for text in args.estimator)
+        if "enabled" in overrides:
+            raise ValueError("--estimator enabled: evaluate always runs the estimator")
         seeds = parse_seeds(args.seeds)
         for name in names:  # out-of-range values fail here, before any run starts
             _, scenario = load_scenario(name)

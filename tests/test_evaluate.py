@@ -8,6 +8,7 @@ from drake_inhand.evaluate import (
     evaluate,
     format_axes_table,
     format_table,
+    main,
     median_table,
     parse_seeds,
     run_one,
@@ -120,3 +121,14 @@ def test_an_estimator_override_reaches_every_run_and_its_summary():
         run_one(RunJob("power_grasp", 0, duration=0.8))]
     assert [r["estimator_overrides"] for r in runs] == [{"rho_plus": 1e9}] * 2 + [{}]
     assert [r["estimator"]["contacts_added"] > 0 for r in runs] == [False, False, True]
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("q_contact_position=-1", "power_grasp with --estimator q_contact_position=-1: field "
+                              "'estimator.q_contact_position' must be non-negative"),
+    ("enabled=false", "evaluate always runs the estimator")])
+def test_an_unusable_estimator_override_fails_before_any_run(capsys, setting, message):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--scenarios", "power_grasp", "--estimator", setting])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
