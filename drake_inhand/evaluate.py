@@ -81,11 +81,9 @@ class RunJob:
     estimator_overrides: dict = dc.field(default_factory=dict)
 
 
-def run_one(job: RunJob) -> dict:
-    """Simulates one job with the estimator; returns its summary."""
-    from drake_inhand.logs.native import save_native_log
-    from drake_inhand.simulate import run_simulation
-
+def job_scenario(job: RunJob, where: str = ""):
+    """The job's scenario with its settings applied, validated (errors name ``where``, by
+    default the scenario and the job's label)."""
     _, scenario = load_scenario(job.scenario)
     scenario = copy.deepcopy(scenario)
     scenario.vision.sample_from_seed = not job.exact_start
@@ -102,7 +100,16 @@ def run_one(job: RunJob) -> dict:
         setattr(scenario.estimator, field, getattr(scenario.estimator, field) * factor)
     for field, value in job.estimator_overrides.items():
         setattr(scenario.estimator, field, value)
-    validate_scenario(scenario, f"{job.scenario} ({job.label or 'evaluate'})")
+    validate_scenario(scenario, where or f"{job.scenario} ({job.label or 'evaluate'})")
+    return scenario
+
+
+def run_one(job: RunJob) -> dict:
+    """Simulates one job with the estimator; returns its summary."""
+    from drake_inhand.logs.native import save_native_log
+    from drake_inhand.simulate import run_simulation
+
+    scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
                             progress=False)
     if job.log_dir is not None:
@@ -235,10 +242,8 @@ def main(argv=None) -> int:
             raise ValueError("--estimator enabled: evaluate always runs the estimator")
         seeds = parse_seeds(args.seeds)
         for name in names:  # out-of-range values fail here, before any run starts
-            _, scenario = load_scenario(name)
-            for field, value in overrides.items():
-                setattr(scenario.estimator, field, value)
-            validate_scenario(scenario, f"{name} with --estimator {' '.join(args.estimator)}")
+            job_scenario(RunJob(name, 0, estimator_overrides=overrides),
+                         f"{name} with --estimator {' '.join(args.estimator)}")
     except ValueError as error:
         parser.error(str(error))
     summaries = evaluate(names, seeds, period=args.period, jobs=args.jobs,
