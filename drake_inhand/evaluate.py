@@ -124,12 +124,12 @@ def simulated_with(contact_model: str) -> str:
     return f", simulated with {contact_model} contact" if contact_model else ""
 
 
-def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate") -> list:
-    """run_one over ``jobs`` in forked processes (each builds its own diagrams; nothing
-    Drake is shared), in job order."""
+def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate", work=None) -> list:
+    """``work`` (default run_one; a module-level function of a job) over ``jobs`` in forked
+    processes (each builds its own diagrams; nothing Drake is shared), in job order."""
     processes = max(1, min(processes or os.cpu_count() or 1, len(jobs)))
     with multiprocessing.get_context("fork").Pool(processes) as pool:
-        results = pool.imap(run_one, jobs)
+        results = pool.imap(work or run_one, jobs)
         if progress:
             from tqdm import tqdm
 
