@@ -90,7 +90,7 @@ def true_contacts(model, q: np.ndarray, X_PO, links: list[int],
 
 
 def one_look_sigmas(snapshot: ContactSnapshot, X_PO, P_prior: np.ndarray,
-                  config: EstimatorConfig, sigma_q: float, spheres) -> dict:
+                    config: EstimatorConfig, sigma_q: float, spheres) -> dict:
     """The pose's 1σ along and about each axis of O from the prior alone, and with one look
     at the snapshot's contacts (mm, degrees); the share of the prior's σ the contacts remove."""
     R_PO = X_PO.rotation().matrix()

@@ -28,7 +28,7 @@ from drake_inhand.scenario import scenario_names
 # Share of the vision prior's σ the contacts must remove for a direction to count as
 # observed: a σ left above 80 % of the prior's is the vision estimate, kept.
 OBSERVED_SHARE = 0.2
-BOUND_KEYS = ("one_look_position_sigma_O_mm", "one_look_rotation_sigma_O_deg",
+SIGMA_KEYS = ("one_look_position_sigma_O_mm", "one_look_rotation_sigma_O_deg",
               "prior_position_sigma_O_mm", "prior_rotation_sigma_O_deg",
               "position_sigma_removed", "rotation_sigma_removed")
 ERROR_KEYS = ("final_position_error_O_mm", "final_rotation_error_O_deg",
@@ -67,7 +67,7 @@ def medians(runs: list[dict]) -> dict:
     table = {}
     for name in dict.fromkeys(run["scenario"] for run in runs):
         mine = [run for run in runs if run["scenario"] == name]
-        row = {key: np.median([run[key] for run in mine], axis=0).tolist() for key in BOUND_KEYS}
+        row = {key: np.median([run[key] for run in mine], axis=0).tolist() for key in SIGMA_KEYS}
         row |= {key: np.median(np.abs([run[key] for run in mine]), axis=0).tolist()
                 for key in ERROR_KEYS}
         row["contacts"] = float(np.median([run["contacts"] for run in mine]))
