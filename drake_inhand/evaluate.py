@@ -260,10 +260,15 @@ def main(argv=None) -> int:
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")
     print(format_axes_table(table))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"medians": table, "runs": summaries}, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_medians_and_runs(args.json, table, summaries)
     return 0
+
+
+def write_medians_and_runs(path: Path, medians: dict, runs: list) -> None:
+    """The JSON of a multi-seed command: its medians and every run, at ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"medians": medians, "runs": runs}, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

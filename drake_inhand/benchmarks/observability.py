@@ -17,12 +17,17 @@ only keep the vision estimate there.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from drake_inhand.evaluate import RunJob, job_scenario, parse_seeds, run_all
+from drake_inhand.evaluate import (
+    RunJob,
+    job_scenario,
+    parse_seeds,
+    run_all,
+    write_medians_and_runs,
+)
 from drake_inhand.scenario import scenario_names
 
 # Share of the vision prior's σ the contacts must remove for a direction to count as
@@ -110,7 +115,7 @@ def main(argv=None) -> int:
         seeds = parse_seeds(args.seeds)
         for name in names:
             job_scenario(RunJob(name, 0), name)
-    except (ValueError, KeyError) as error:
+    except ValueError as error:  # ScenarioError too
         parser.error(str(error))
     runs = run_all([RunJob(name, seed) for name in names for seed in seeds],
                    processes=args.jobs, desc="observability", work=analyse)
@@ -120,9 +125,7 @@ def main(argv=None) -> int:
           f"{100 * OBSERVED_SHARE:.0f} % of the vision σ.")
     print(format_table(table))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"medians": table, "runs": runs}, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_medians_and_runs(args.json, table, runs)
     return 0
 
 
