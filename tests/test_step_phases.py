@@ -1,0 +1,47 @@
+"""The step-phase benchmark: its phases account for the step, and bad arguments stop it."""
+
+import json
+
+import pytest
+
+from drake_inhand.benchmarks import step_phases
+
+
+def test_phases_account_for_the_step(tmp_path, capsys):
+    path = tmp_path / "phases.json"
+    assert step_phases.main(["--scenarios", "fingertip_grasp", "--duration", "1.0",
+                             "--repeats", "1", "--json", str(path)]) == 0
+    (result,) = json.loads(path.read_text())["results"]
+    assert result["steps"] > 100 and result["contacts_median"] >= 4
+    total = result["timed_step_us_mean"]
+    phases = result["phases_us"]
+    assert set(phases) == {label for _, label in step_phases.PHASES} | {"rest"}
+    # The phases run inside the step and do not overlap: what is left is small and positive.
+    assert all(value >= 0.0 for value in phases.values())
+    assert phases["rest"] < 0.3 * total
+    assert phases["detect contacts (21)-(23)"] > 0.0 and phases["update (7)-(13)"] > 0.0
+    parts = result["update_parts_us"]
+    assert all(value >= 0.0 for value in parts.values())
+    assert sum(parts.values()) == pytest.approx(phases["update (7)-(13)"])
+    model = result["model_calls_us"]
+    assert set(model) == set(step_phases.MODEL_CALLS)
+    assert 0.0 < sum(model.values()) < total
+    assert model["link_object_distances"] > 0.0 and model["finger_points"] > 0.0
+    assert result["step_ms_median"] > 0.0
+    assert "in EstimatorModel (pydrake), all phases" in capsys.readouterr().out
+
+
+def test_a_scenario_without_enough_contacts_is_an_error_that_names_it(capsys):
+    # The fingers touch the brush only after 0.5 s.
+    assert step_phases.main(["--scenarios", "fingertip_grasp", "--duration", "0.3",
+                             "--repeats", "1"]) == 2
+    assert "fingertip_grasp: no step ends with at least 4 contacts" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("arguments", [["--repeats", "0"], ["--min-contacts", "-1"],
+                                       ["--duration", "0"], ["--scenarios", "no_such"],
+                                       ["--period", "0.5"]])
+def test_bad_arguments_stop_before_any_run(arguments):
+    with pytest.raises(SystemExit) as stop:
+        step_phases.main(arguments)
+    assert stop.value.code == 2
