@@ -9,8 +9,9 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
 
 - The step's median wall time, from ``--repeats`` untimed passes (their median).
 - One more pass with a timer on each phase of the step: its mean time a step, and its share.
-  The phases do not overlap: what they leave out of the step is "rest". The update's parts
-  are broken out below it.
+  The phases do not overlap. What they leave out of the step is "rest": the sample's checks,
+  putting the model at the measured q, keeping the kinematics for the next prediction. The
+  update's parts are broken out below it.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``: kinematics, gravity and the signed-distance queries, all calls into
   pydrake). The EKF's linear algebra is most of "update: gain and covariance".
@@ -38,11 +39,10 @@ from drake_inhand.scenario import load_scenario, scenario_names, validate_scenar
 from drake_inhand.simulate import run_simulation
 from drake_inhand.simulation import initial_pose_covariance
 
-# The step's phases in the order it runs them (InHandFilter methods, or the model's).
+# The step's phases in the order it runs them (InHandFilter methods; none calls another).
 PHASES = (
     ("screen", "screen readings"),
     ("predict", "predict: motion model (6)"),
-    ("model.set_configuration", "model at the measured q"),
     ("external_torque", "external torque"),
     ("kinematics", "contact kinematics"),
     ("handle_slip", "slip and re-anchoring"),
@@ -67,16 +67,9 @@ class PhaseTimers:
         self.totals: dict[str, float] = {}
         self.counting = False
         for name, _ in PHASES + UPDATE_PARTS:
-            owner, attribute = self._owner(filter_, name)
-            self._wrap(owner, attribute, name)
+            self._wrap(filter_, name, name)
         for attribute in MODEL_CALLS:
             self._wrap(filter_.model, attribute, f"model:{attribute}")
-
-    @staticmethod
-    def _owner(filter_: InHandFilter, name: str):
-        if name.startswith("model."):
-            return filter_.model, name.removeprefix("model.")
-        return filter_, name
 
     def _wrap(self, owner, attribute: str, key: str) -> None:
         method = getattr(owner, attribute)
