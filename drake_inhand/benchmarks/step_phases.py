@@ -10,11 +10,12 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
 - The step's median wall time, from ``--repeats`` untimed passes (their median).
 - One more pass with a timer on each phase of the step: its mean time a step, and its share.
   The phases do not overlap. What they leave out of the step is "rest": the sample's checks,
-  putting the model at the measured q, keeping the kinematics for the next prediction. The
-  update's parts are broken out below it.
+  putting the model at the measured q, keeping the kinematics for the next prediction, and
+  the BLAS thread setting around the step. The update's parts are broken out below it;
+  "update: gain and covariance" is the Joseph-form update with the assembly of its matrices.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``: kinematics, gravity and the signed-distance queries, all calls into
-  pydrake). The EKF's linear algebra is most of "update: gain and covariance".
+  pydrake).
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
 pass ends in the same state as the untimed ones (checked).
