@@ -87,12 +87,6 @@ class PhaseTimers:
         setattr(owner, attribute, timed)
 
 
-def make_filter(scenario, model: EstimatorModel) -> InHandFilter:
-    sensor = scenario.sensor
-    return InHandFilter(model, scenario.estimator, sensor.sigma_q, sensor.sigma_v,
-                        sensor.sigma_tau, sensor.torque_kind)
-
-
 def run_pass(filter_: InHandFilter, state, log, counted=None, timers: PhaseTimers | None = None):
     """Steps ``filter_`` through the log; returns the step wall times (s) and contact counts.
     With ``timers``, only the steps marked in ``counted`` add to their totals."""
@@ -124,9 +118,12 @@ def measure(name: str, scenario, min_contacts: int, repeats: int,
     X_PO_init = RigidTransform(log.X_PO_init)
     P_pose = initial_pose_covariance(scenario)
     model = EstimatorModel(scenario)
+    sensor = scenario.sensor
 
     def fresh():
-        return make_filter(scenario, model), initial_state(X_PO_init, P_pose, scenario.estimator)
+        return (InHandFilter(model, scenario.estimator, sensor.sigma_q, sensor.sigma_v,
+                             sensor.sigma_tau, sensor.torque_kind),
+                initial_state(X_PO_init, P_pose, scenario.estimator))
 
     medians = []
     for _ in range(repeats):
