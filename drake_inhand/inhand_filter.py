@@ -19,6 +19,7 @@ from threadpoolctl import ThreadpoolController
 from drake_inhand import contact_detection as cd
 from drake_inhand import ekf
 from drake_inhand import grasp_models as gm
+from drake_inhand import measurement_kernel
 from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.joint_readings import screen_readings
 from drake_inhand.model_plant import EstimatorModel
@@ -183,6 +184,11 @@ class InHandFilter:
         # (The libraries' own setters: threadpoolctl's limit() context costs 14 µs a step.)
         self._blas = [lib for lib in ThreadpoolController().lib_controllers
                       if lib.user_api == "blas"]
+        # With the default models the update runs compiled (measurement_kernel); loaded now,
+        # not at the first contact.
+        self.compiled = (config.position_model == "cartesian" and self.force_dim == 3)
+        if self.compiled:
+            measurement_kernel.warm_up()
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -370,6 +376,41 @@ class InHandFilter:
         J = gm.stacked_jacobian(contacts)
         # Only joints that move a contact carry information about the state.
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
+        innovation, H, R = self.measurement(state, tau_ext, contacts, J, rows)
+        gate = self.gate(len(innovation))
+        update = measurement_kernel.update if self.compiled else ekf.update
+        result = update(state.P, innovation, H, R, gate)
+        state.nis, state.nis_dof = result.nis, result.dof
+        if not result.accepted and result.reason == "gate" and \
+                state.consecutive_rejections + 1 >= self.config.max_consecutive_rejections:
+            # The model, not one sample, disagrees: a filter that gates forever has stopped
+            # estimating. Take the measurement with R scaled until it passes the gate.
+            result = update(state.P, innovation, H, R * (result.nis / gate), None)
+        if not result.accepted:
+            state.rejected_updates += 1
+            state.consecutive_rejections += 1
+            return
+        state.consecutive_rejections = 0
+        state.P = result.P
+        self.apply_correction(state, result.delta, contacts)
+
+    def measurement(self, state: FilterState, tau_ext: np.ndarray, contacts, J: np.ndarray,
+                    rows: np.ndarray):
+        """ν, H and R of the update: the contact positions (9) stacked on the torques of the
+        joints ``rows`` (12)–(13). The default models run compiled (``measurement_kernel``);
+        with ``compiled = False`` on the filter, and with every other model, numpy builds
+        them."""
+        if self.compiled:
+            config = self.config
+            return measurement_kernel.cartesian_hard_finger(
+                state.R_PO, state.p_PO, gm.stacked(contacts, "p_OCo"),
+                gm.stacked(contacts, "n_O"), gm.stacked(contacts, "T_O"),
+                contact_forces(state), gm.finger_points(contacts),
+                np.ascontiguousarray(gm.stacked(contacts, "J_PCf")),
+                np.array([c.link in self.model.link_spheres for c in state.contacts]),
+                tau_ext, rows, self.r_q, self.r_tau, config.sigma_contact_position**2,
+                config.sigma_flat_contact_normal**2, config.sigma_flat_contact_tangential**2,
+                self.model_error_scale, config.torques_inform_pose)
         nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
         h_tau, H_tau = self.torque_model(state, contacts)
         if not self.config.torques_inform_pose:
@@ -382,21 +423,7 @@ class InHandFilter:
         R = np.zeros((len(innovation), len(innovation)))
         R[: len(nu_p), : len(nu_p)] = R_p
         R[len(nu_p):, len(nu_p):] = self.r_tau * np.eye(len(rows))
-        gate = self.gate(len(innovation))
-        result = ekf.update(state.P, innovation, H, R, gate)
-        state.nis, state.nis_dof = result.nis, result.dof
-        if not result.accepted and result.reason == "gate" and \
-                state.consecutive_rejections + 1 >= self.config.max_consecutive_rejections:
-            # The model, not one sample, disagrees: a filter that gates forever has stopped
-            # estimating. Take the measurement with R scaled until it passes the gate.
-            result = ekf.update(state.P, innovation, H, R * (result.nis / gate), None)
-        if not result.accepted:
-            state.rejected_updates += 1
-            state.consecutive_rejections += 1
-            return
-        state.consecutive_rejections = 0
-        state.P = result.P
-        self.apply_correction(state, result.delta, contacts)
+        return innovation, H, R
 
     def torque_model(self, state: FilterState, contacts):
         """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""

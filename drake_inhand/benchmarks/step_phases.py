@@ -11,8 +11,9 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
 - One more pass with a timer on each phase of the step: its mean time a step, and its share.
   The phases do not overlap. What they leave out of the step is "rest": the sample's checks,
   putting the model at the measured q, keeping the kinematics for the next prediction, and
-  the BLAS thread setting around the step. The update's parts are broken out below it;
-  "update: gain and covariance" is the Joseph-form update with the assembly of its matrices.
+  the BLAS thread setting around the step. The update's parts are broken out below it:
+  building ν, H and R (compiled for the default models, ``measurement_kernel``), the
+  correction, and "update: gain and covariance", the Joseph-form update and the gate.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``: kinematics, gravity and the signed-distance queries, all calls into
   pydrake).
@@ -52,8 +53,7 @@ PHASES = (
     ("add_contacts", "detect contacts (21)-(23)"),
 )
 UPDATE_PARTS = (
-    ("position_measurement", "update: position model"),
-    ("torque_model", "update: torque model"),
+    ("measurement", "update: measurement ν, H, R (9), (12)-(13)"),
     ("apply_correction", "update: correction, re-anchoring"),
 )
 # EstimatorModel methods the filter calls: each one is pydrake work (and its unpacking).

@@ -1,0 +1,201 @@
+"""The filter step's update, compiled: the default models' ν, H and R, and the Joseph form.
+
+The default step stacks the contact positions (9) (``position_model: cartesian``) on the
+hard-finger torques (12)–(13). Assembled from numpy calls (``InHandFilter.measurement``'s
+reference path, on ``grasp_models``), building ν, H and R costs more than the Kalman update
+itself: about 200 µs a step with 12 contacts, where ``cartesian_hard_finger`` takes about
+20 µs. ``update`` is ``ekf.update`` compiled, for the same reason: at these sizes (up to 66
+states) the calls around the products cost as much as the products. The maths is that of
+``grasp_models`` and ``ekf``, which stay the reference; tests hold the two equal.
+
+Frames: P palm, O object; shapes as in ``grasp_models``. All SI.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from drake_inhand.ekf import UpdateResult
+from drake_inhand.grasp_models import POSE_DIM, SURFACE_DIM, contact_block_dim
+
+# Contact block of the error state: ξ (2) and [f_n, f_t1, f_t2].
+BLOCK = contact_block_dim(3)
+
+
+@numba.njit(cache=True)
+def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere, tau_ext,
+                          rows, r_q, r_tau, var_sphere, var_flat_normal, var_flat_tangential,
+                          model_error_scale, torques_inform_pose):
+    """ν (k,), H (k, 6 + 5n) and R (k, k) of n contacts, k = 3n + len(rows).
+
+    Rows 3i..3i+2: ν = c_f − c_o of contact i with ``∂c_o/∂δp = I``, ``∂c_o/∂δθ = −[R s]×``,
+    ``∂c_o/∂ξ = R T``, and R = r_q J Jᵀ plus each contact's model error (a sphere's
+    ``var_sphere`` I; a flat link's ``var_flat_normal`` along n, ``var_flat_tangential``
+    across), times ``model_error_scale``. Then the torques of the joints ``rows``:
+    ν = τ_ext − Σ Jᵢᵀ λᵢ with λᵢ = R [n, T] fᵢ, ``∂/∂f = Jᵀ R [n, T]``,
+    ``∂/∂δθ = Σ Jᵢᵀ (−[λᵢ]×)`` (zero unless ``torques_inform_pose``), R = r_tau I.
+
+    Arguments: R_PO (3, 3), p_PO (3,); per contact p_OCo, n_O (n, 3), T_O (n, 3, 2),
+    forces (n, 3) [f_n, f_t1, f_t2], finger points p_PCf (n, 3), Jacobians J (n, 3, m),
+    sphere (n,) bool; tau_ext (m,); rows (r,) int.
+    """
+    n = p_OCo.shape[0]
+    m = J.shape[2]
+    dim = POSE_DIM + BLOCK * n
+    k = 3 * n + rows.shape[0]
+    innovation = np.empty(k)
+    H = np.zeros((k, dim))
+    R = np.zeros((k, k))
+    h_tau = np.zeros(m)
+    H_tau = np.zeros((m, dim))
+    for i in range(n):
+        s = R_PO @ p_OCo[i]
+        normal = R_PO @ n_O[i]
+        tangents = R_PO @ T_O[i]
+        xi = POSE_DIM + BLOCK * i
+        for a in range(3):
+            row = 3 * i + a
+            innovation[row] = p_PCf[i, a] - (p_PO[a] + s[a])
+            H[row, a] = 1.0
+            H[row, xi] = tangents[a, 0]
+            H[row, xi + 1] = tangents[a, 1]
+            for b in range(3):
+                if sphere[i]:
+                    error = var_sphere if a == b else 0.0
+                else:
+                    along = normal[a] * normal[b]
+                    error = (var_flat_normal * along
+                             + var_flat_tangential * ((1.0 if a == b else 0.0) - along))
+                R[row, 3 * i + b] = model_error_scale * error
+        # −[R s]× in the rotation columns.
+        H[3 * i, 4], H[3 * i, 5] = s[2], -s[1]
+        H[3 * i + 1, 3], H[3 * i + 1, 5] = -s[2], s[0]
+        H[3 * i + 2, 3], H[3 * i + 2, 4] = s[1], -s[0]
+        frame = np.empty((3, 3))
+        frame[:, 0] = normal
+        frame[:, 1:] = tangents
+        force = frame @ forces[i]  # λ_i in P
+        J_i = J[i]
+        for joint in range(m):
+            h_tau[joint] += J_i[0, joint] * force[0] + J_i[1, joint] * force[1] + \
+                J_i[2, joint] * force[2]
+            if torques_inform_pose:  # Jᵀ(−[λ]×): column c is Jᵀ (e_c × λ)
+                H_tau[joint, 3] += J_i[2, joint] * force[1] - J_i[1, joint] * force[2]
+                H_tau[joint, 4] += J_i[0, joint] * force[2] - J_i[2, joint] * force[0]
+                H_tau[joint, 5] += J_i[1, joint] * force[0] - J_i[0, joint] * force[1]
+            for c in range(3):
+                H_tau[joint, xi + SURFACE_DIM + c] = (J_i[0, joint] * frame[0, c]
+                                                      + J_i[1, joint] * frame[1, c]
+                                                      + J_i[2, joint] * frame[2, c])
+    stacked = J.reshape(3 * n, m)
+    R[:3 * n, :3 * n] += (r_q * stacked) @ stacked.T
+    for j in range(rows.shape[0]):
+        row = 3 * n + j
+        innovation[row] = tau_ext[rows[j]] - h_tau[rows[j]]
+        H[row] = H_tau[rows[j]]
+        R[row, row] = r_tau
+    return innovation, H, R
+
+
+@numba.njit(cache=True)
+def _cholesky(S):
+    """Lower factor L of S = L Lᵀ, and False if S is not positive definite."""
+    k = S.shape[0]
+    L = np.zeros((k, k))
+    for j in range(k):
+        d = S[j, j]
+        for c in range(j):
+            d -= L[j, c] * L[j, c]
+        if not d > 0.0:
+            return L, False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, k):
+            v = S[i, j]
+            for c in range(j):
+                v -= L[i, c] * L[j, c]
+            L[i, j] = v / L[j, j]
+    return L, True
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(L, B):
+    """X with L Lᵀ X = B: forward, then back substitution, row by row."""
+    k, columns = B.shape
+    X = B.copy()
+    for i in range(k):
+        for j in range(i):
+            factor = L[i, j]
+            for c in range(columns):
+                X[i, c] -= factor * X[j, c]
+        inverse = 1.0 / L[i, i]
+        for c in range(columns):
+            X[i, c] *= inverse
+    for i in range(k - 1, -1, -1):
+        for j in range(i + 1, k):
+            factor = L[j, i]
+            for c in range(columns):
+                X[i, c] -= factor * X[j, c]
+        inverse = 1.0 / L[i, i]
+        for c in range(columns):
+            X[i, c] *= inverse
+    return X
+
+
+@numba.njit(cache=True)
+def _joseph(P, innovation, H, R):
+    """ekf.update's arithmetic: S, its Cholesky factor, the NIS, K, Joseph-form P."""
+    HT = np.ascontiguousarray(H.T)
+    PHt = P @ HT
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    L, positive = _cholesky(S)
+    n = P.shape[0]
+    if not positive:
+        return S, False, np.inf, np.zeros(n), P
+    k = innovation.shape[0]
+    B = np.empty((k, 1 + n))
+    B[:, 0] = innovation
+    B[:, 1:] = PHt.T
+    solved = _cholesky_solve(L, B)
+    nis = 0.0
+    for i in range(k):
+        nis += innovation[i] * solved[i, 0]
+    KT = np.ascontiguousarray(solved[:, 1:])  # Kᵀ = S⁻¹ (P Hᵀ)ᵀ
+    K = np.ascontiguousarray(KT.T)
+    A = P - K @ B[:, 1:]
+    P_post = A - (A @ HT) @ KT + (K @ R) @ KT
+    return S, True, nis, K @ innovation, 0.5 * (P_post + P_post.T)
+
+
+def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
+           gate: float | None = None) -> UpdateResult:
+    """``ekf.update`` compiled: the same Joseph-form update, NIS gate and rejections."""
+    n, k = P.shape[0], innovation.shape[0]
+    if P.shape != (n, n) or H.shape != (k, n) or R.shape != (k, k):
+        raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
+                         f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
+    if k == 0:
+        return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, np.zeros((0, 0)))
+    with np.errstate(all="ignore"):
+        finite = bool(np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()))
+    if not finite:
+        return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation,
+                            np.full((k, k), np.nan), "non-finite")
+    S, positive, nis, delta, P_post = _joseph(P, innovation, H, R)
+    if not positive:
+        return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation, S,
+                            "not positive definite")
+    if gate is not None and nis > gate:
+        return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, "gate")
+    return UpdateResult(delta, P_post, float(nis), k, True, innovation, S)
+
+
+def warm_up() -> None:
+    """Loads (or compiles, the first time on a machine) the kernel, so that no filter step
+    waits seconds for it: a robot's first contact must not."""
+    one = np.zeros((1, 3))
+    cartesian_hard_finger(np.eye(3), np.zeros(3), one, one, np.zeros((1, 3, 2)), one, one,
+                          np.zeros((1, 3, 1)), np.zeros(1, dtype=np.bool_), np.zeros(1),
+                          np.zeros(1, dtype=np.int64), 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, True)
+    update(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))

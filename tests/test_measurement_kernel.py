@@ -1,0 +1,114 @@
+"""The compiled update (the default models' ν, H, R and the Joseph form) equals numpy's."""
+
+import copy
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from drake_inhand import ekf, measurement_kernel
+from drake_inhand import grasp_models as gm
+from drake_inhand.inhand_filter import Contact, InHandFilter, initial_state
+from drake_inhand.model_plant import EstimatorModel
+from drake_inhand.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def fingertip():
+    _, scenario = load_scenario("fingertip_grasp")
+    return scenario, EstimatorModel(scenario)
+
+
+def random_contacts(model, rng, links):
+    """Contacts on ``links`` with random anchors, normals, forces and Jacobians (with zero
+    columns, as for joints that move no contact), and their kinematics."""
+    m = model.num_joints
+    contacts, kinematics = [], []
+    for link in links:
+        n_O = rng.normal(size=3)
+        n_O /= np.linalg.norm(n_O)
+        T_O = gm.tangent_basis(n_O)
+        J = rng.normal(size=(3, m)) * 0.05
+        J[:, rng.random(m) < 0.3] = 0.0
+        contact = Contact(link=link, p_OCo=rng.normal(size=3) * 0.03, n_O=n_O, T_O=T_O,
+                          p_LCf=np.zeros(3), force=float(rng.uniform(0.5, 5.0)),
+                          friction=rng.normal(size=2))
+        contacts.append(contact)
+        kinematics.append(gm.ContactKinematics.trusted(
+            rng.normal(size=3) * 0.05, J, contact.p_OCo, T_O, n_O))
+    return contacts, kinematics
+
+
+@pytest.mark.parametrize("torques_inform_pose", [True, False])
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_measurement_equals_the_numpy_models(fingertip, seed, torques_inform_pose):
+    scenario, model = fingertip
+    config = copy.deepcopy(scenario.estimator)
+    config.torques_inform_pose = torques_inform_pose
+    filter_ = InHandFilter(model, config, 0.002, 0.02, 0.02, "actuator")
+    assert filter_.compiled
+    rng = np.random.default_rng(seed)
+    spheres = sorted(model.link_spheres)
+    flats = [i for i in range(len(model.link_names)) if i not in model.link_spheres]
+    links = list(rng.choice(spheres, 3, replace=False)) + list(rng.choice(flats, 2, False))
+    state = initial_state(RigidTransform(RotationMatrix(RollPitchYaw(rng.normal(size=3))),
+                                         rng.normal(size=3) * 0.05), np.eye(6), config)
+    state.contacts, kinematics = random_contacts(model, rng, links)
+    tau_ext = rng.normal(size=model.num_joints)
+    J = gm.stacked_jacobian(kinematics)
+    rows = np.flatnonzero(np.any(J != 0.0, axis=0))
+    compiled = filter_.measurement(state, tau_ext, kinematics, J, rows)
+    filter_.compiled = False
+    reference = filter_.measurement(state, tau_ext, kinematics, J, rows)
+    for name, value, expected in zip(("innovation", "H", "R"), compiled, reference,
+                                     strict=True):
+        assert value.shape == expected.shape, name
+        np.testing.assert_allclose(value, expected, rtol=1e-12, atol=1e-15, err_msg=name)
+
+
+def test_other_models_are_built_in_numpy(fingertip):
+    scenario, model = fingertip
+    for field, value in (("contact_force_model", "normal"), ("position_model", "at_measurement")):
+        config = copy.deepcopy(scenario.estimator)
+        setattr(config, field, value)
+        assert not InHandFilter(model, config, 0.002, 0.02, 0.02, "actuator").compiled
+
+
+def random_problem(rng, n, k):
+    M = rng.normal(size=(n, n))
+    P = M @ M.T / n + 1e-3 * np.eye(n)
+    H = rng.normal(size=(k, n))
+    L = rng.normal(size=(k, k))
+    return P, rng.normal(size=k), H, L @ L.T / k + 0.1 * np.eye(k)
+
+
+@pytest.mark.parametrize("n, k", [(6, 3), (26, 24), (66, 52)])
+def test_compiled_update_equals_the_numpy_joseph_form(n, k):
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        P, innovation, H, R = random_problem(rng, n, k)
+        expected = ekf.update(P, innovation, H, R)
+        result = measurement_kernel.update(P, innovation, H, R)
+        assert result.accepted and result.dof == expected.dof == k
+        np.testing.assert_allclose(result.P, expected.P, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(result.delta, expected.delta, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(result.S, expected.S, rtol=1e-12, atol=1e-12)
+        assert result.nis == pytest.approx(expected.nis, rel=1e-9)
+
+
+def test_compiled_update_rejects_as_the_numpy_one():
+    rng = np.random.default_rng(1)
+    P, innovation, H, R = random_problem(rng, 8, 4)
+    gate = 0.5 * ekf.update(P, innovation, H, R).nis
+    bad_P = P.copy()
+    bad_P[2, 3] = np.nan
+    cases = [(P, innovation, H, R, gate), (bad_P, innovation, H, R, None),
+             (P, innovation, H, -10.0 * np.eye(4), None), (P, innovation * np.inf, H, R, None)]
+    for case in cases:
+        expected, result = ekf.update(*case), measurement_kernel.update(*case)
+        assert (result.accepted, result.reason) == (expected.accepted, expected.reason)
+        assert result.P is case[0] and not np.any(result.delta)
+    with pytest.raises(ValueError, match="shapes"):
+        measurement_kernel.update(P, innovation, H[:3], R)
+    empty = measurement_kernel.update(P, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 0)))
+    assert empty.accepted and empty.dof == 0 and empty.P is P
