@@ -17,9 +17,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from threadpoolctl import ThreadpoolController
 
 from drake_inhand import contact_detection as cd
-from drake_inhand import ekf
+from drake_inhand import ekf, measurement_kernel
 from drake_inhand import grasp_models as gm
-from drake_inhand import measurement_kernel
 from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.joint_readings import screen_readings
 from drake_inhand.model_plant import EstimatorModel
