@@ -89,6 +89,9 @@ class EstimatorConfig:
     # "at_measurement" (the paper's eq. 8 linearised at the measured joints: J⁺ of the same
     # mismatch, in joint space).
     position_model: str = "cartesian"
+    # Run the update compiled (measurement_kernel.py) with the default models ("cartesian",
+    # "hard_finger"); false, or any other model: numpy, the reference. Same estimates.
+    compiled_update: bool = True
     # Contact position model error (m) at a fingertip sphere: penetration, compliance.
     sigma_contact_position: float = 0.001 * CALIBRATED_K
     # ... and at a flat link face, along the normal and in the tangent plane (m).

@@ -185,7 +185,8 @@ class InHandFilter:
                       if lib.user_api == "blas"]
         # With the default models the update runs compiled (measurement_kernel); loaded now,
         # not at the first contact.
-        self.compiled = (config.position_model == "cartesian" and self.force_dim == 3)
+        self.compiled = (config.compiled_update and config.position_model == "cartesian"
+                         and self.force_dim == 3)
         if self.compiled:
             measurement_kernel.warm_up()
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
@@ -397,8 +398,7 @@ class InHandFilter:
                     rows: np.ndarray):
         """ν, H and R of the update: the contact positions (9) stacked on the torques of the
         joints ``rows`` (12)–(13). The default models run compiled (``measurement_kernel``);
-        with ``compiled = False`` on the filter, and with every other model, numpy builds
-        them."""
+        with ``compiled_update: false``, and with every other model, numpy builds them."""
         if self.compiled:
             config = self.config
             return measurement_kernel.cartesian_hard_finger(

@@ -159,6 +159,37 @@ def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, pow
     np.testing.assert_allclose(np.array(replayed), run.estimate.X_PO, atol=1e-9, rtol=0)
 
 
+def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_run):
+    """The default step runs its update compiled; the numpy reference gives the same
+    estimates, contacts and forces along the whole grasp."""
+    _, scenario = power_grasp
+    log = power_grasp_run.log
+    states = []
+    for compiled in (True, False):
+        config = copy.deepcopy(scenario.estimator)
+        config.compiled_update = compiled
+        filter_ = InHandFilter(EstimatorModel(scenario), config, scenario.sensor.sigma_q,
+                               scenario.sensor.sigma_v, scenario.sensor.sigma_tau,
+                               log.torque_kind)
+        assert filter_.compiled == compiled
+        state = initial_state(RigidTransform(log.X_PO_init),
+                              initial_pose_covariance(scenario), config)
+        trace = []
+        for k in range(0, len(log.t), 50):
+            filter_.step(state, log.t[k], log.q[k], log.v[k], log.tau[k])
+            trace.append((state.X_PO.GetAsMatrix4(), [c.link for c in state.contacts],
+                          [c.force for c in state.contacts]))
+        states.append((trace, state))
+    (compiled, final), (reference, final_reference) = states
+    assert final.contacts_added >= 5
+    for (X, links, forces), (X_ref, links_ref, forces_ref) in zip(compiled, reference,
+                                                                  strict=True):
+        assert links == links_ref
+        np.testing.assert_allclose(X, X_ref, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(forces, forces_ref, atol=1e-9, rtol=1e-9)
+    np.testing.assert_allclose(final.P, final_reference.P, atol=1e-9, rtol=1e-7)
+
+
 @pytest.mark.parametrize("variant", [{"contact_force_model": "normal"},
                                      {"position_model": "at_measurement"}])
 def test_the_papers_model_variants_track_the_logged_grasp(power_grasp, power_grasp_run, variant):

@@ -34,11 +34,13 @@ from drake_inhand.simulate import run_simulation
 TARGET_MS = 1.0
 
 
-def measure(name: str, period: float, min_contacts: int, repeats: int) -> dict:
+def measure(name: str, period: float, min_contacts: int, repeats: int,
+            compiled_update: bool = True) -> dict:
     _, scenario = load_scenario(name)
     without = copy.deepcopy(scenario)
     without.estimator.enabled = False
     scenario.estimator.period = period
+    scenario.estimator.compiled_update = compiled_update
     loop, replay, costs, factors = [], [], [], []
     for _ in range(repeats):
         baseline = run_simulation(name, without, seed=0, progress=False)
@@ -53,6 +55,7 @@ def measure(name: str, period: float, min_contacts: int, repeats: int) -> dict:
     return {
         "scenario": name,
         "period_s": period,
+        "compiled_update": compiled_update,
         "repeats": repeats,
         "steps": steps,
         "steps_with_min_contacts": len(loop[0]),
@@ -90,14 +93,18 @@ def main(argv=None) -> int:
     parser.add_argument("--min-contacts", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=3,
                         help="runs per scenario; their medians are reported (default 3)")
+    parser.add_argument("--numpy-update", action="store_true",
+                        help="run the update in numpy, the reference, not compiled")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be at least 1, got {args.repeats}")
-    results = [measure(name, args.period, args.min_contacts, args.repeats)
-               for name in args.scenarios]
-    print(f"estimator at {1e3 * args.period:g} ms; steps with >= {args.min_contacts} contacts; "
-          f"medians over {args.repeats} runs (each run's median listed below its row)")
+    results = [measure(name, args.period, args.min_contacts, args.repeats,
+                       compiled_update=not args.numpy_update) for name in args.scenarios]
+    print(f"estimator at {1e3 * args.period:g} ms, update "
+          f"{'in numpy' if args.numpy_update else 'compiled'}; steps with >= "
+          f"{args.min_contacts} contacts; medians over {args.repeats} runs (each run's median "
+          f"listed below its row)")
     print(f"{'scenario':<18} | {'steps':>6} | {'median ms':>9} | {'p95 ms':>7} | "
           f"{'loop ms/step':>12} | {'RTF':>4} | replay median ms | replay p95 ms")
     for r in results:
