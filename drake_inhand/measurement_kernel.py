@@ -119,26 +119,25 @@ def _cholesky(S):
 
 
 @numba.njit(cache=True)
+def _subtract_row(X, i, j, factor):
+    """Row i of X minus factor times row j, in place."""
+    for c in range(X.shape[1]):
+        X[i, c] -= factor * X[j, c]
+
+
+@numba.njit(cache=True)
 def _cholesky_solve(L, B):
     """X with L Lᵀ X = B: forward, then back substitution, row by row."""
-    k, columns = B.shape
+    k = B.shape[0]
     X = B.copy()
     for i in range(k):
         for j in range(i):
-            factor = L[i, j]
-            for c in range(columns):
-                X[i, c] -= factor * X[j, c]
-        inverse = 1.0 / L[i, i]
-        for c in range(columns):
-            X[i, c] *= inverse
+            _subtract_row(X, i, j, L[i, j])
+        X[i] /= L[i, i]
     for i in range(k - 1, -1, -1):
         for j in range(i + 1, k):
-            factor = L[j, i]
-            for c in range(columns):
-                X[i, c] -= factor * X[j, c]
-        inverse = 1.0 / L[i, i]
-        for c in range(columns):
-            X[i, c] *= inverse
+            _subtract_row(X, i, j, L[j, i])
+        X[i] /= L[i, i]
     return X
 
 
@@ -156,14 +155,15 @@ def _joseph(P, innovation, H, R):
     k = innovation.shape[0]
     B = np.empty((k, 1 + n))
     B[:, 0] = innovation
-    B[:, 1:] = PHt.T
+    HPt = np.ascontiguousarray(PHt.T)
+    B[:, 1:] = HPt
     solved = _cholesky_solve(L, B)
     nis = 0.0
     for i in range(k):
         nis += innovation[i] * solved[i, 0]
     KT = np.ascontiguousarray(solved[:, 1:])  # Kᵀ = S⁻¹ (P Hᵀ)ᵀ
     K = np.ascontiguousarray(KT.T)
-    A = P - K @ B[:, 1:]
+    A = P - K @ HPt
     P_post = A - (A @ HT) @ KT + (K @ R) @ KT
     return S, True, nis, K @ innovation, 0.5 * (P_post + P_post.T)
 
