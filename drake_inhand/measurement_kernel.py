@@ -2,11 +2,13 @@
 
 The default step stacks the contact positions (9) (``position_model: cartesian``) on the
 hard-finger torques (12)–(13). Assembled from numpy calls (``InHandFilter.measurement``'s
-reference path, on ``grasp_models``), building ν, H and R costs more than the Kalman update
-itself: about 200 µs a step with 12 contacts, where ``cartesian_hard_finger`` takes about
-20 µs. ``update`` is ``ekf.update`` compiled, for the same reason: at these sizes (up to 66
-states) the calls around the products cost as much as the products. The maths is that of
-``grasp_models`` and ``ekf``, which stay the reference; tests hold the two equal.
+reference path, on ``grasp_models``), building ν, H and R cost about 120 µs a step with 4
+contacts and 160 µs with 12; ``cartesian_hard_finger``, its arguments gathered, 40 and 60 µs
+(``benchmarks.step_phases``). ``update`` is ``ekf.update`` compiled: with 4 contacts (26
+states) the calls around its products cost more than the products, and the step's gain and
+covariance goes from about 125 to 60 µs; with 12 (66 states) it is mostly arithmetic, 265 to
+190 µs. The maths is that of ``grasp_models`` and ``ekf``, which stay the reference; tests
+hold the two equal.
 
 Frames: P palm, O object; shapes as in ``grasp_models``. All SI.
 """
