@@ -173,8 +173,11 @@ def _joseph(P, innovation, H, R):
 def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
            gate: float | None = None) -> UpdateResult:
     """``ekf.update`` compiled: the same Joseph-form update, NIS gate and rejections."""
+    # C order and float64, the layout the kernel was compiled for (another would compile it
+    # again, for seconds, inside a step); no copy for the filter's own arrays.
+    P, innovation, H, R = (np.ascontiguousarray(a, dtype=float) for a in (P, innovation, H, R))
     n, k = P.shape[0], innovation.shape[0]
-    if P.shape != (n, n) or H.shape != (k, n) or R.shape != (k, k):
+    if innovation.ndim != 1 or P.shape != (n, n) or H.shape != (k, n) or R.shape != (k, k):
         raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
                          f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
     if k == 0:
