@@ -90,7 +90,9 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
     simulator = Simulator(diagram)
     simulator.Initialize()
     context = estimator.GetMyContextFromRoot(simulator.get_context())
-    step_times, contacts, memory = np.zeros(steps), np.zeros(steps, int), []
+    # Written through now: np.zeros maps its pages lazily, and they would become resident as
+    # the run fills them, 16 bytes a step, read as the estimator's memory growing.
+    step_times, contacts, memory = np.full(steps, np.nan), np.full(steps, -1), []
     max_dim, not_spd = 0, []
     bar = None
     if progress:
