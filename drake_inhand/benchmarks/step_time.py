@@ -2,6 +2,8 @@
 
     python -m drake_inhand.benchmarks.step_time --period 0.001 --json out/step_time.json
 
+(``--numpy-update``: the update in numpy, the reference, instead of compiled.)
+
 Per scenario: the wall time of the filter step itself (median and p95 over the steps with
 at least ``--min-contacts`` active contacts, detection included) in the closed loop, the
 whole cost per step in the loop (from the simulation's wall time with and without the
