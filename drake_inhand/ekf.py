@@ -79,7 +79,7 @@ class UpdateResult:
 
 
 def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
-           gate: float | None = None) -> UpdateResult:
+           gate: float | None = None, joseph=None) -> UpdateResult:
     """Kalman update of the error state in Joseph form, with a χ² gate on the NIS.
 
     A bad measurement is an outlier, not a crash: a NIS above ``gate``, a non-finite input or an
@@ -97,6 +97,9 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
         Measurement noise covariance (symmetric positive semi-definite).
     gate : float, optional
         NIS threshold, e.g. ``chi2_gate(k)``; no gating when None.
+    joseph : callable, optional
+        The arithmetic ``(P, ν, H, R) -> (S, positive definite, NIS, delta, P_post)`` of
+        :func:`joseph_form`, compiled (``measurement_kernel.joseph``); this one when None.
 
     Returns
     -------
@@ -108,32 +111,39 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
     if P.shape != (n, n) or innovation.shape != (k,) or H.shape != (k, n) or R.shape != (k, k):
         raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
                          f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
-    with np.errstate(all="ignore"):  # non-finite inputs are rejected below, not warned about
-        PHt = P @ H.T
-        S = _symmetrise(H @ PHt + R)
+    if k == 0:
+        return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, np.zeros((0, 0)))
+    with np.errstate(all="ignore"):  # non-finite inputs are rejected here, not warned about
         # One sum per input is non-finite exactly when an entry is (or the sum overflows,
         # which such a measurement deserves too), at a fraction of an isfinite scan's cost.
-        finite = bool(np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()))
+        if not np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()):
+            return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation,
+                                _symmetrise(H @ P @ H.T + R), "non-finite")
+    S, positive, nis, delta, P_post = (joseph or joseph_form)(P, innovation, H, R)
+    if not positive:
+        return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation, S,
+                            "not positive definite")
+    if gate is not None and nis > gate:
+        return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, "gate")
+    return UpdateResult(delta, P_post, float(nis), k, True, innovation, S)
 
-    def rejected(reason: str, nis: float = np.inf) -> UpdateResult:
-        return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, reason)
 
-    if k == 0:
-        return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, S)
-    if not finite:
-        return rejected("non-finite")
+def joseph_form(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray):
+    """The arithmetic of :func:`update` on finite inputs: S = H P Hᵀ + R (symmetrised), whether
+    it is positive definite, the NIS νᵀ S⁻¹ ν, the correction K ν and the Joseph-form P
+    (the last three meaningless when S is not positive definite)."""
+    PHt = P @ H.T
+    S = _symmetrise(H @ PHt + R)
     # LAPACK's potrf/potrs directly: scipy's cho_factor/cho_solve wrappers cost more than
     # the factorisation itself at these sizes, and the estimator runs this at 1 kHz.
     S_factor, info = _potrf(S, lower=True, clean=False)
     if info != 0:
-        return rejected("not positive definite")
+        return S, False, np.inf, None, P
     # One solve for both: S⁻¹ ν (for the NIS) and Kᵀ = S⁻¹ (P Hᵀ)ᵀ, never inverting S.
     solved, info = _potrs(S_factor, np.column_stack([innovation, PHt.T]), lower=True)
     if info != 0:
-        return rejected("not positive definite")
+        return S, False, np.inf, None, P
     nis = float(innovation @ solved[:, 0])
-    if gate is not None and nis > gate:
-        return rejected("gate", nis)
     K = solved[:, 1:].T
     # Joseph form, as filterpy says: "P = (I-KH)P(I-KH)' + KRK' is more numerically stable
     # and works for non-optimal K": a sum of two PSD terms, where rounding in (I-KH)P can
@@ -141,7 +151,7 @@ def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
     # A = (I-KH)P = P - K(PHᵀ)ᵀ and A(I-KH)ᵀ = A - (AHᵀ)Kᵀ: no n×n identity, one product less.
     A = P - K @ PHt.T
     P_post = _symmetrise(A - (A @ H.T) @ K.T + K @ R @ K.T)
-    return UpdateResult(K @ innovation, P_post, nis, k, True, innovation, S)
+    return S, True, nis, K @ innovation, P_post
 
 
 def chi2_gate(dof: int, probability: float = 0.999) -> float:

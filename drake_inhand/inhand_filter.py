@@ -378,14 +378,14 @@ class InHandFilter:
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
         innovation, H, R = self.measurement(state, tau_ext, contacts, J, rows)
         gate = self.gate(len(innovation))
-        update = measurement_kernel.update if self.compiled else ekf.update
-        result = update(state.P, innovation, H, R, gate)
+        joseph = measurement_kernel.joseph if self.compiled else None
+        result = ekf.update(state.P, innovation, H, R, gate, joseph)
         state.nis, state.nis_dof = result.nis, result.dof
         if not result.accepted and result.reason == "gate" and \
                 state.consecutive_rejections + 1 >= self.config.max_consecutive_rejections:
             # The model, not one sample, disagrees: a filter that gates forever has stopped
             # estimating. Take the measurement with R scaled until it passes the gate.
-            result = update(state.P, innovation, H, R * (result.nis / gate), None)
+            result = ekf.update(state.P, innovation, H, R * (result.nis / gate), None, joseph)
         if not result.accepted:
             state.rejected_updates += 1
             state.consecutive_rejections += 1

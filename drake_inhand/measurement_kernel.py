@@ -4,7 +4,7 @@ The default step stacks the contact positions (9) (``position_model: cartesian``
 hard-finger torques (12)–(13). Assembled from numpy calls (``InHandFilter.measurement``'s
 reference path, on ``grasp_models``), building ν, H and R cost about 120 µs a step with 4
 contacts and 160 µs with 12; ``cartesian_hard_finger``, its arguments gathered, 40 and 60 µs
-(``benchmarks.step_phases``). ``update`` is ``ekf.update`` compiled: with 4 contacts (26
+(``benchmarks.step_phases``). ``joseph`` is ``ekf.joseph_form`` compiled: with 4 contacts (26
 states) the calls around its products cost more than the products, and the step's gain and
 covariance goes from about 125 to 60 µs; with 12 (66 states) it is mostly arithmetic, 265 to
 190 µs. The maths is that of ``grasp_models`` and ``ekf``, which stay the reference; tests
@@ -18,7 +18,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from drake_inhand.ekf import UpdateResult
 from drake_inhand.grasp_models import POSE_DIM, SURFACE_DIM, contact_block_dim
 
 # Contact block of the error state: ξ (2) and [f_n, f_t1, f_t2].
@@ -145,7 +144,7 @@ def _cholesky_solve(L, B):
 
 @numba.njit(cache=True)
 def _joseph(P, innovation, H, R):
-    """ekf.update's arithmetic: S, its Cholesky factor, the NIS, K, Joseph-form P."""
+    """ekf.joseph_form's arithmetic: S, its Cholesky factor, the NIS, K, Joseph-form P."""
     HT = np.ascontiguousarray(H.T)
     PHt = P @ HT
     S = H @ PHt + R
@@ -170,30 +169,12 @@ def _joseph(P, innovation, H, R):
     return S, True, nis, K @ innovation, 0.5 * (P_post + P_post.T)
 
 
-def update(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray,
-           gate: float | None = None) -> UpdateResult:
-    """``ekf.update`` compiled: the same Joseph-form update, NIS gate and rejections."""
+def joseph(P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R: np.ndarray):
+    """``ekf.joseph_form`` compiled, for ``ekf.update(..., joseph=joseph)``, which keeps the
+    checks, the gate and the rejections."""
     # C order and float64, the layout the kernel was compiled for (another would compile it
     # again, for seconds, inside a step); no copy for the filter's own arrays.
-    P, innovation, H, R = (np.ascontiguousarray(a, dtype=float) for a in (P, innovation, H, R))
-    n, k = P.shape[0], innovation.shape[0]
-    if innovation.ndim != 1 or P.shape != (n, n) or H.shape != (k, n) or R.shape != (k, k):
-        raise ValueError(f"update: shapes P {P.shape}, innovation {innovation.shape}, "
-                         f"H {H.shape}, R {R.shape}; expected (n, n), (k,), (k, n), (k, k)")
-    if k == 0:
-        return UpdateResult(np.zeros(n), P, 0.0, 0, True, innovation, np.zeros((0, 0)))
-    with np.errstate(all="ignore"):
-        finite = bool(np.isfinite(P.sum() + innovation.sum() + H.sum() + R.sum()))
-    if not finite:
-        return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation,
-                            np.full((k, k), np.nan), "non-finite")
-    S, positive, nis, delta, P_post = _joseph(P, innovation, H, R)
-    if not positive:
-        return UpdateResult(np.zeros(n), P, np.inf, k, False, innovation, S,
-                            "not positive definite")
-    if gate is not None and nis > gate:
-        return UpdateResult(np.zeros(n), P, float(nis), k, False, innovation, S, "gate")
-    return UpdateResult(delta, P_post, float(nis), k, True, innovation, S)
+    return _joseph(*(np.ascontiguousarray(a, dtype=float) for a in (P, innovation, H, R)))
 
 
 def warm_up() -> None:
@@ -203,4 +184,4 @@ def warm_up() -> None:
     cartesian_hard_finger(np.eye(3), np.zeros(3), one, one, np.zeros((1, 3, 2)), one, one,
                           np.zeros((1, 3, 1)), np.zeros(1, dtype=np.bool_), np.zeros(1),
                           np.zeros(1, dtype=np.int64), 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, True)
-    update(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))
+    joseph(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))

@@ -88,7 +88,7 @@ def test_compiled_update_equals_the_numpy_joseph_form(n, k):
     for _ in range(5):
         P, innovation, H, R = random_problem(rng, n, k)
         expected = ekf.update(P, innovation, H, R)
-        result = measurement_kernel.update(P, innovation, H, R)
+        result = ekf.update(P, innovation, H, R, joseph=measurement_kernel.joseph)
         assert result.accepted and result.dof == expected.dof == k
         np.testing.assert_allclose(result.P, expected.P, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(result.delta, expected.delta, rtol=1e-9, atol=1e-12)
@@ -105,10 +105,12 @@ def test_compiled_update_rejects_as_the_numpy_one():
     cases = [(P, innovation, H, R, gate), (bad_P, innovation, H, R, None),
              (P, innovation, H, -10.0 * np.eye(4), None), (P, innovation * np.inf, H, R, None)]
     for case in cases:
-        expected, result = ekf.update(*case), measurement_kernel.update(*case)
+        expected = ekf.update(*case)
+        result = ekf.update(*case, joseph=measurement_kernel.joseph)
         assert (result.accepted, result.reason) == (expected.accepted, expected.reason)
         assert result.P is case[0] and not np.any(result.delta)
     with pytest.raises(ValueError, match="shapes"):
-        measurement_kernel.update(P, innovation, H[:3], R)
-    empty = measurement_kernel.update(P, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 0)))
+        ekf.update(P, innovation, H[:3], R, joseph=measurement_kernel.joseph)
+    empty = ekf.update(P, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 0)),
+                       joseph=measurement_kernel.joseph)
     assert empty.accepted and empty.dof == 0 and empty.P is P
