@@ -3,6 +3,8 @@
 It is built from the same scenario as the simulator but never shares its state: the hand is
 welded with its palm frame P at the origin of this model's world (so W ≡ P here), and the
 object is a free body placed at the *estimated* pose. One scratch context serves every query.
+
+Finger points and their Jacobians come from ``HandKinematics``, built from this plant.
 """
 
 from __future__ import annotations
@@ -14,10 +16,10 @@ from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Sphere
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_inhand import models
+from drake_inhand.hand_kinematics import HandKinematics
 from drake_inhand.scenario import Scenario
 from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directives, hand_joints
 
@@ -76,11 +78,6 @@ class EstimatorModel:
         self.joint_names = [joint.name() for joint in joints]
         self._hand = hand
         self._v_indices = np.array([joint.velocity_start() for joint in joints])
-        # A slice where the hand's velocities are contiguous: a view costs a tenth of a
-        # fancy-indexed copy, per contact per step.
-        if len(joints) and np.array_equal(self._v_indices,
-                                          np.arange(len(joints)) + self._v_indices[0]):
-            self._v_indices = slice(int(self._v_indices[0]), int(self._v_indices[0]) + len(joints))
         self.joint_damping = np.array([joint.default_damping() for joint in joints])
         self._object_body = plant.GetBodyByName(scenario.object.body,
                                                 plant.GetModelInstanceByName(OBJECT))
@@ -90,8 +87,7 @@ class EstimatorModel:
         welded = {body.index() for body in plant.GetBodiesWeldedTo(
             plant.GetBodyByName(scenario.hand.palm_body, hand))}
         self.link_is_felt = [body.index() not in welded for body in links]
-        self._link_bodies = links
-        self._link_frames = [body.body_frame() for body in links]
+        self._kinematics = HandKinematics(plant, joints, links, scenario.hand.model)
         inspector = scene_graph.model_inspector()
         self._geometry_link = {}
         for i, body in enumerate(links):
@@ -132,12 +128,10 @@ class EstimatorModel:
         return [(inspector.GetShape(g), self._X_BG[g])
                 for g in sorted(self._object_geometries, key=lambda g: g.get_value())]
 
-    def link_frame(self, link: int):
-        return self._link_frames[link]
-
     def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
         """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
         self._plant.SetPositions(self._plant_context, self._hand, q)
+        self._kinematics.set_positions(q)
         self.set_object_pose(X_PO)
 
     def set_object_pose(self, X_PO: RigidTransform) -> None:
@@ -146,29 +140,17 @@ class EstimatorModel:
 
     def R_PL(self, link: int) -> np.ndarray:
         """(3, 3) orientation of a link's body frame L in P at the current configuration."""
-        body = self._link_bodies[link]
-        return self._plant.EvalBodyPoseInWorld(self._plant_context, body).rotation().matrix()
+        return self._kinematics.R_PL(link)
 
     def finger_points(self, links: list[int], p_LC: np.ndarray):
-        """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of link points.
+        """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of link points
+        (``HandKinematics``).
 
         Parameters
         ----------
         links : n link indices; p_LC : (n, 3) the points in their link frames.
         """
-        world = self._plant.world_frame()
-        positions = np.empty((len(links), 3))
-        jacobian = np.empty((3 * len(links), self.num_joints))
-        for k, (link, p) in enumerate(zip(links, p_LC, strict=True)):
-            frame = self._link_frames[link]
-            # The body pose is cached in the context; X·p in numpy is cheaper than
-            # CalcPointsPositions through its wrapper.
-            positions[k] = _apply(self._plant.EvalBodyPoseInWorld(
-                self._plant_context, self._link_bodies[link]), p)
-            J = self._plant.CalcJacobianTranslationalVelocity(
-                self._plant_context, JacobianWrtVariable.kV, frame, p, world, world)
-            jacobian[3 * k: 3 * k + 3] = J[:, self._v_indices]
-        return positions, jacobian
+        return self._kinematics.finger_points(links, p_LC)
 
     def gravity_torques(self) -> np.ndarray:
         """τ_g (m,) at the current configuration (Drake's sign: right-hand side of the dynamics)."""
