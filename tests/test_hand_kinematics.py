@@ -4,8 +4,12 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import (JacobianWrtVariable, PrismaticJoint, RevoluteJoint,
-                                    SpatialInertia)
+from pydrake.multibody.tree import (
+    JacobianWrtVariable,
+    PrismaticJoint,
+    RevoluteJoint,
+    SpatialInertia,
+)
 
 from drake_inhand.hand_kinematics import HandKinematics
 from drake_inhand.model_plant import EstimatorModel
