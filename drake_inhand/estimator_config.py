@@ -95,9 +95,9 @@ class EstimatorConfig:
     compiled_update: bool = True
     # Contact position model error (m) at a fingertip sphere: penetration, compliance.
     sigma_contact_position: float = 0.001 * CALIBRATED_K
-    # ... and at a flat link face, along the normal and in the tangent plane (m).
+    # ... and of a flat link face's gap to the object along the contact normal (m): where
+    # on the face it touches is not measured.
     sigma_flat_contact_normal: float = 0.003 * CALIBRATED_K
-    sigma_flat_contact_tangential: float = 0.01 * CALIBRATED_K
     # NIS gate probability of the χ² test; 0 turns the gate off.
     gate_probability: float = 0.9999
     # After this many gated steps in a row the measurement is taken with an inflated R.
@@ -122,10 +122,8 @@ class EstimatorConfig:
         for field in ("q_translation", "q_rotation", "q_translation_without_contact",
                       "q_rotation_without_contact", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
-                      "sigma_flat_contact_normal", "sigma_flat_contact_tangential", "d_floor",
-                      "rotation_damping_length", "release_delay", "release_torque",
-                      "f_min",
-                      "detection_distance"):
+                      "sigma_flat_contact_normal", "d_floor", "rotation_damping_length",
+                      "release_delay", "release_torque", "f_min", "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")
         for field in ("initial_sigma_contact_position", "initial_sigma_force"):
             require(getattr(self, field) > 0, field, "must be positive")

@@ -337,6 +337,20 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     return H.reshape(3 * n, -1)
 
 
+def gap_jacobian(p_PO: np.ndarray, n_P: np.ndarray, p_PCo: np.ndarray) -> np.ndarray:
+    """(k, 6) ∂g/∂δ(pose) of k gaps ``g = nᵀ (c_f − c_o)`` between a fixed finger point c_f
+    and the object's surface at c_o, along its outward normal n (both in P, both moving
+    with the object): ``∂g/∂δp = −nᵀ``, ``∂g/∂δθ = −((c_o − p_PO) × n)ᵀ``.
+
+    A flat link face touches the object over an area: where along the face is ill-defined,
+    but how far it is from the surface is not. Its contact is measured by this gap, the
+    link's signed distance to the object at the estimated pose (``EstimatorModel.link_gap``).
+    """
+    n_P = np.asarray(n_P, dtype=float).reshape(-1, 3)
+    r = np.asarray(p_PCo, dtype=float).reshape(-1, 3) - np.asarray(p_PO, dtype=float)
+    return np.hstack([-n_P, -cross(r, n_P)])
+
+
 def anchor_sensitivity(R_PO: np.ndarray, p_OCo: np.ndarray, T_O: np.ndarray) -> np.ndarray:
     """(2, 6) ∂ξ/∂δ(pose) of an anchor found where the estimated object meets a finger.
 

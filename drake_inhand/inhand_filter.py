@@ -399,18 +399,19 @@ class InHandFilter:
         """ν, H and R of the update: the contact positions (9) stacked on the torques of the
         joints ``rows`` (12)–(13). The default models run compiled (``measurement_kernel``);
         with ``compiled_update: false``, and with every other model, numpy builds them."""
+        sphere = np.array([c.link in self.model.link_spheres for c in state.contacts])
         if self.compiled:
             config = self.config
+            gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
             return measurement_kernel.cartesian_hard_finger(
                 state.R_PO, state.p_PO, gm.stacked(contacts, "p_OCo"),
                 gm.stacked(contacts, "n_O"), gm.stacked(contacts, "T_O"),
                 contact_forces(state), gm.finger_points(contacts),
-                np.ascontiguousarray(gm.stacked(contacts, "J_PCf")),
-                np.array([c.link in self.model.link_spheres for c in state.contacts]),
+                np.ascontiguousarray(gm.stacked(contacts, "J_PCf")), sphere, gaps, p_PCw,
                 tau_ext, rows, self.r_q, self.r_tau, config.sigma_contact_position**2,
-                config.sigma_flat_contact_normal**2, config.sigma_flat_contact_tangential**2,
-                self.model_error_scale, config.torques_inform_pose)
-        nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows)
+                config.sigma_flat_contact_normal**2, self.model_error_scale,
+                config.torques_inform_pose)
+        nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows, sphere)
         h_tau, H_tau = self.torque_model(state, contacts)
         if not self.config.torques_inform_pose:
             # The torques then set the forces only: friction makes the measured force lean
@@ -424,6 +425,23 @@ class InHandFilter:
         R[len(nu_p):, len(nu_p):] = self.r_tau * np.eye(len(rows))
         return innovation, H, R
 
+    def flat_gaps(self, state: FilterState, contacts, sphere: np.ndarray):
+        """(n,) each flat-link contact's gap along its normal, and (n, 3) the object's witness
+        point of it (P), from the link's signed distance at the estimated pose; zero for
+        fingertip spheres, which are measured by their point."""
+        gaps, p_PCw = np.zeros(len(sphere)), np.zeros((len(sphere), 3))
+        if sphere.all():
+            return gaps, p_PCw
+        normals, _ = surface_at_pose(state, contacts)
+        for i in np.flatnonzero(~sphere):
+            gap = self.model.link_gap(state.contacts[i].link)
+            # The anchor's normal, kept from step to step (re-anchoring queries it from off
+            # the surface), not the query's: at an edge, or with the estimate penetrating,
+            # the direction of least penetration turns between the faces.
+            gaps[i] = gap.distance * float(normals[i] @ gap.n_P)
+            p_PCw[i] = gap.p_PCo
+        return gaps, p_PCw
+
     def torque_model(self, state: FilterState, contacts):
         """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""
         if self.force_dim == 3:
@@ -436,38 +454,47 @@ class InHandFilter:
         frames_P = gm.contact_frames_P(state.R_PO, contacts)
         return (frames_P @ contact_forces(state)[:, :, None])[:, :, 0]
 
-    def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows):
+    def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows,
+                             sphere: np.ndarray):
         """Innovation, Jacobian and noise of the contact positions.
 
-        "cartesian": ν = c_f(q_meas) − c_o(y) in P with R = J Σ_q Jᵀ + σ_c² I, no J⁺: a finger
-        near a singular pose would otherwise turn a millimetre into radians.
-        "at_measurement": the same mismatch in joint space, J⁺ (c_f − c_o), R = σ_q² I.
+        "cartesian": a fingertip sphere touches at one point, ν = c_f(q_meas) − c_o(y) in P
+        (3 rows); a flat link face over an area, where along it is ill-defined, so one row:
+        ν = −g, its gap along the contact normal (``gm.gap_jacobian``). R = J Σ_q Jᵀ (each
+        row's share of it) plus each contact's model error. No J⁺: a finger near a singular
+        pose would otherwise turn a millimetre into radians.
+        "at_measurement": the paper's mismatch in joint space, J⁺ (c_f − c_o), R = σ_q² I.
         """
         if self.config.position_model == "cartesian":
+            n = len(state.contacts)
             normals, c_o = surface_at_pose(state, contacts)
-            nu = (gm.finger_points(contacts) - c_o).ravel()
-            H = gm.object_contact_points_jacobian(state.R_PO, contacts, self.force_dim)
-            R = self.r_q * J @ J.T
-            blocks = self.contact_point_covariance([c.link for c in state.contacts], normals)
-            n = len(blocks)
-            # Each contact's 3×3 block on the diagonal of R, all at once: R as (n, 3, n, 3).
-            R.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :] += blocks
-            return nu, H, R
+            gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
+            mismatch = gm.finger_points(contacts) - c_o
+            H_points = gm.object_contact_points_jacobian(
+                state.R_PO, contacts, self.force_dim).reshape(n, 3, -1)
+            J_points = J.reshape(n, 3, -1)
+            config = self.config
+            nu, H, J_rows, errors = [], [], [], []
+            for i in range(n):
+                if sphere[i]:
+                    nu.append(mismatch[i])
+                    H.append(H_points[i])
+                    J_rows.append(J_points[i])
+                    errors.append(np.full(3, config.sigma_contact_position**2))
+                    continue
+                H_gap = np.zeros((1, H_points.shape[2]))
+                H_gap[:, :6] = gm.gap_jacobian(state.p_PO, normals[i], p_PCw[i])
+                nu.append([-gaps[i]])
+                H.append(H_gap)
+                J_rows.append(normals[i] @ J_points[i][None])
+                errors.append([config.sigma_flat_contact_normal**2])
+            J_rows = np.vstack(J_rows)
+            R = self.r_q * J_rows @ J_rows.T + np.diag(
+                self.model_error_scale * np.concatenate(errors))
+            return np.concatenate(nu), np.vstack(H), R
         nu, H = gm.joint_position_innovation_at_measurement(
             state.R_PO, state.p_PO, contacts, force_dim=self.force_dim)
         return nu[rows], H[rows], self.r_q * np.eye(len(rows))
-
-    def contact_point_covariance(self, links: list[int], n_P: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) model error of c_f − c_o per contact (normals n_P (n, 3)): a fingertip
-        sphere touches at one point; a flat link face touches over an area (where along it
-        is ill-defined) and its GJK depth is that of its deepest edge."""
-        config = self.config
-        normal = np.einsum("ki,kj->kij", n_P, n_P)
-        flat = (config.sigma_flat_contact_normal**2 * normal
-                + config.sigma_flat_contact_tangential**2 * (np.eye(3) - normal))
-        sphere = np.array([link in self.model.link_spheres for link in links])
-        flat[sphere] = config.sigma_contact_position**2 * np.eye(3)
-        return self.model_error_scale * flat
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, contacts) -> None:
         state.p_PO = state.p_PO + delta[:3]

@@ -25,59 +25,74 @@ BLOCK = contact_block_dim(3)
 
 
 @numba.njit(cache=True)
-def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere, tau_ext,
-                          rows, r_q, r_tau, var_sphere, var_flat_normal, var_flat_tangential,
-                          model_error_scale, torques_inform_pose):
-    """ν (k,), H (k, 6 + 5n) and R (k, k) of n contacts, k = 3n + len(rows).
+def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere, gaps, p_PCw,
+                          tau_ext, rows, r_q, r_tau, var_sphere, var_flat, model_error_scale,
+                          torques_inform_pose):
+    """ν (k,), H (k, 6 + 5n) and R (k, k) of n contacts: k = 3 rows per fingertip sphere,
+    1 per flat link, then len(rows).
 
-    Rows 3i..3i+2: ν = c_f − c_o of contact i with ``∂c_o/∂δp = I``, ``∂c_o/∂δθ = −[R s]×``,
-    ``∂c_o/∂ξ = R T``, and R = r_q J Jᵀ plus each contact's model error (a sphere's
-    ``var_sphere`` I; a flat link's ``var_flat_normal`` along n, ``var_flat_tangential``
-    across), times ``model_error_scale``. Then the torques of the joints ``rows``:
-    ν = τ_ext − Σ Jᵢᵀ λᵢ with λᵢ = R [n, T] fᵢ, ``∂/∂f = Jᵀ R [n, T]``,
+    A sphere's rows: ν = c_f − c_o with ``∂c_o/∂δp = I``, ``∂c_o/∂δθ = −[R s]×``,
+    ``∂c_o/∂ξ = R T``. A flat link's row: ν = −g, its gap ``gaps`` along the normal, with
+    ``∂g/∂δp = −nᵀ``, ``∂g/∂δθ = −((c_w − p_PO) × n)ᵀ`` at the witness point c_w ``p_PCw``.
+    R = r_q Jₚ Jₚᵀ (Jₚ: each row's J, a flat link's projected on n) plus the model error,
+    ``var_sphere`` or ``var_flat`` per row, times ``model_error_scale``. Then the torques of
+    the joints ``rows``: ν = τ_ext − Σ Jᵢᵀ λᵢ with λᵢ = R [n, T] fᵢ, ``∂/∂f = Jᵀ R [n, T]``,
     ``∂/∂δθ = Σ Jᵢᵀ (−[λᵢ]×)`` (zero unless ``torques_inform_pose``), R = r_tau I.
 
     Arguments: R_PO (3, 3), p_PO (3,); per contact p_OCo, n_O (n, 3), T_O (n, 3, 2),
     forces (n, 3) [f_n, f_t1, f_t2], finger points p_PCf (n, 3), Jacobians J (n, 3, m),
-    sphere (n,) bool; tau_ext (m,); rows (r,) int.
+    sphere (n,) bool, gaps (n,) and p_PCw (n, 3) (read for flat links only); tau_ext (m,);
+    rows (r,) int.
     """
     n = p_OCo.shape[0]
     m = J.shape[2]
     dim = POSE_DIM + BLOCK * n
-    k = 3 * n + rows.shape[0]
+    k_p = 0
+    for i in range(n):
+        k_p += 3 if sphere[i] else 1
+    k = k_p + rows.shape[0]
     innovation = np.empty(k)
     H = np.zeros((k, dim))
     R = np.zeros((k, k))
+    J_rows = np.zeros((k_p, m))
     h_tau = np.zeros(m)
     H_tau = np.zeros((m, dim))
+    row = 0
     for i in range(n):
         s = R_PO @ p_OCo[i]
         normal = R_PO @ n_O[i]
         tangents = R_PO @ T_O[i]
         xi = POSE_DIM + BLOCK * i
-        for a in range(3):
-            row = 3 * i + a
-            innovation[row] = p_PCf[i, a] - (p_PO[a] + s[a])
-            H[row, a] = 1.0
-            H[row, xi] = tangents[a, 0]
-            H[row, xi + 1] = tangents[a, 1]
-            for b in range(3):
-                if sphere[i]:
-                    error = var_sphere if a == b else 0.0
-                else:
-                    along = normal[a] * normal[b]
-                    error = (var_flat_normal * along
-                             + var_flat_tangential * ((1.0 if a == b else 0.0) - along))
-                R[row, 3 * i + b] = model_error_scale * error
-        # −[R s]× in the rotation columns.
-        H[3 * i, 4], H[3 * i, 5] = s[2], -s[1]
-        H[3 * i + 1, 3], H[3 * i + 1, 5] = -s[2], s[0]
-        H[3 * i + 2, 3], H[3 * i + 2, 4] = s[1], -s[0]
+        J_i = J[i]
+        if sphere[i]:
+            for a in range(3):
+                innovation[row + a] = p_PCf[i, a] - (p_PO[a] + s[a])
+                H[row + a, a] = 1.0
+                H[row + a, xi] = tangents[a, 0]
+                H[row + a, xi + 1] = tangents[a, 1]
+                R[row + a, row + a] = model_error_scale * var_sphere
+                J_rows[row + a] = J_i[a]
+            # −[R s]× in the rotation columns.
+            H[row, 4], H[row, 5] = s[2], -s[1]
+            H[row + 1, 3], H[row + 1, 5] = -s[2], s[0]
+            H[row + 2, 3], H[row + 2, 4] = s[1], -s[0]
+            row += 3
+        else:
+            innovation[row] = -gaps[i]
+            lever = p_PCw[i] - p_PO
+            for a in range(3):
+                H[row, a] = -normal[a]
+                J_rows[row] += normal[a] * J_i[a]
+            # −(r × n) in the rotation columns.
+            H[row, 3] = -(lever[1] * normal[2] - lever[2] * normal[1])
+            H[row, 4] = -(lever[2] * normal[0] - lever[0] * normal[2])
+            H[row, 5] = -(lever[0] * normal[1] - lever[1] * normal[0])
+            R[row, row] = model_error_scale * var_flat
+            row += 1
         frame = np.empty((3, 3))
         frame[:, 0] = normal
         frame[:, 1:] = tangents
         force = frame @ forces[i]  # λ_i in P
-        J_i = J[i]
         for joint in range(m):
             h_tau[joint] += J_i[0, joint] * force[0] + J_i[1, joint] * force[1] + \
                 J_i[2, joint] * force[2]
@@ -89,10 +104,9 @@ def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere,
                 H_tau[joint, xi + SURFACE_DIM + c] = (J_i[0, joint] * frame[0, c]
                                                       + J_i[1, joint] * frame[1, c]
                                                       + J_i[2, joint] * frame[2, c])
-    stacked = J.reshape(3 * n, m)
-    R[:3 * n, :3 * n] += (r_q * stacked) @ stacked.T
+    R[:k_p, :k_p] += (r_q * J_rows) @ J_rows.T
     for j in range(rows.shape[0]):
-        row = 3 * n + j
+        row = k_p + j
         innovation[row] = tau_ext[rows[j]] - h_tau[rows[j]]
         H[row] = H_tau[rows[j]]
         R[row, row] = r_tau
@@ -182,6 +196,7 @@ def warm_up() -> None:
     waits seconds for it: a robot's first contact must not."""
     one = np.zeros((1, 3))
     cartesian_hard_finger(np.eye(3), np.zeros(3), one, one, np.zeros((1, 3, 2)), one, one,
-                          np.zeros((1, 3, 1)), np.zeros(1, dtype=np.bool_), np.zeros(1),
-                          np.zeros(1, dtype=np.int64), 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, True)
+                          np.zeros((1, 3, 1)), np.zeros(1, dtype=np.bool_), np.zeros(1), one,
+                          np.zeros(1), np.zeros(1, dtype=np.int64), 1.0, 1.0, 1.0, 1.0, 1.0,
+                          True)
     joseph(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))

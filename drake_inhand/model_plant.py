@@ -94,6 +94,7 @@ class EstimatorModel:
             for geometry in plant.GetCollisionGeometriesForBody(body):
                 self._geometry_link[geometry] = i
         self._object_geometries = set(plant.GetCollisionGeometriesForBody(self._object_body))
+        self._object_geometry_order = sorted(self._object_geometries, key=lambda g: g.get_value())
         self._X_BG = {g: inspector.GetPoseInFrame(g)
                       for g in list(self._geometry_link) + list(self._object_geometries)}
         # The same poses as numpy (R, p): the distance query converts witness points per pair.
@@ -186,6 +187,25 @@ class EstimatorModel:
                 link=link, distance=distance, p_PCf=_apply(X_PB, p_GCf), p_LCf=p_BCf,
                 p_PCo=_apply(query.GetPoseInWorld(object_id), p_GCo), n_P=np.asarray(n_W)))
         return results
+
+    def link_gap(self, link: int) -> LinkObjectDistance:
+        """The signed distance of one link to the object (its closest geometry pair, any
+        distance), with the witness points and the object's outward normal, in P. A pair
+        query is not subject to the collision filters, so links in contact are answered."""
+        query = self._query_port.Eval(self._scene_graph_context)
+        best = None
+        for link_id in self._link_geometries[link]:
+            for object_id in self._object_geometry_order:
+                pair = query.ComputeSignedDistancePairClosestPoints(link_id, object_id)
+                if best is None or pair.distance < best.distance:
+                    best = pair
+        object_id, link_id = best.id_B, best.id_A
+        R_BG, p_BG = self._R_BG[link_id]
+        return LinkObjectDistance(
+            link=link, distance=best.distance,
+            p_PCf=_apply(query.GetPoseInWorld(link_id), best.p_ACa), p_LCf=R_BG @ best.p_ACa + p_BG,
+            p_PCo=_apply(query.GetPoseInWorld(object_id), best.p_BCb),
+            n_P=np.asarray(best.nhat_BA_W))
 
     def _skip_links(self, skip: frozenset) -> None:
         """Filters the skipped links' pairs with the object out of the query itself: near

@@ -161,7 +161,10 @@ def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, pow
 
 def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_run):
     """The default step runs its update compiled; the numpy reference gives the same
-    estimates, contacts and forces along the whole grasp."""
+    estimates, contacts and forces along the whole grasp. Not to rounding: where a flat link
+    lies on a face, the signed-distance query's witness point on it is not unique, and a
+    rounding difference in the pose can move it by millimetres (it sets only the lever arm
+    of that contact's gap; test_measurement_kernel holds the two models equal to 1e-12)."""
     _, scenario = power_grasp
     log = power_grasp_run.log
     states = []
@@ -185,9 +188,10 @@ def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_
     for (X, links, forces), (X_ref, links_ref, forces_ref) in zip(compiled, reference,
                                                                   strict=True):
         assert links == links_ref
-        np.testing.assert_allclose(X, X_ref, atol=1e-9, rtol=0)
-        np.testing.assert_allclose(forces, forces_ref, atol=1e-9, rtol=1e-9)
-    np.testing.assert_allclose(final.P, final_reference.P, atol=1e-9, rtol=1e-7)
+        np.testing.assert_allclose(X, X_ref, atol=1e-4, rtol=0)
+        np.testing.assert_allclose(forces, forces_ref, atol=1e-3, rtol=1e-4)
+    np.testing.assert_allclose(np.sqrt(np.diag(final.P)), np.sqrt(np.diag(final_reference.P)),
+                               rtol=0.01)
 
 
 @pytest.mark.parametrize("variant", [{"contact_force_model": "normal"},

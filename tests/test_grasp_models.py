@@ -265,6 +265,29 @@ def test_object_contact_point_jacobian_equals_finite_differences(seed, surface, 
     assert_jacobian(analytic, numeric, surface)
 
 
+@pytest.mark.parametrize("seed", SEEDS)
+def test_gap_jacobian_equals_finite_differences(seed):
+    """A flat link's gap to the object's surface, which moves and turns with the object."""
+    rng = np.random.default_rng(seed)
+    X_PO = RigidTransform(RotationMatrix(random_rotation(rng)), rng.normal(size=3) * 0.05)
+    R, p = X_PO.rotation().matrix(), X_PO.translation()
+    k = 4
+    n_O = np.array([random_unit(rng) for _ in range(k)])
+    s_O = rng.normal(size=(k, 3)) * 0.03  # witness points on the object, in O
+    # The finger's witness points, fixed in P, off the object's along its normal (as a
+    # signed-distance pair's are), apart or penetrating.
+    c_f = p + (s_O + rng.uniform(-0.005, 0.005, size=(k, 1)) * n_O) @ R.T
+
+    def gaps(delta):
+        X = retract(X_PO, delta)
+        R_d, p_d = X.rotation().matrix(), X.translation()
+        return np.einsum("ki,ki->k", n_O @ R_d.T, c_f - (p_d + s_O @ R_d.T))
+
+    numeric = numerical_jacobian(gaps, 6, 1e-6)
+    analytic = gm.gap_jacobian(p, n_O @ R.T, p + s_O @ R.T)
+    np.testing.assert_allclose(analytic, numeric, atol=1e-8)
+
+
 # ---------------------------------------------------------------------------------------------
 # Joint position model (8)
 

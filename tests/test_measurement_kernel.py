@@ -58,6 +58,8 @@ def test_compiled_measurement_equals_the_numpy_models(fingertip, seed, torques_i
     J = gm.stacked_jacobian(kinematics)
     rows = np.flatnonzero(np.any(J != 0.0, axis=0))
     compiled = filter_.measurement(state, tau_ext, kinematics, J, rows)
+    # Three rows per fingertip sphere, one (its gap) per flat link, then the torques.
+    assert compiled[0].shape == (3 * 3 + 2 + len(rows),)
     filter_.compiled = False
     reference = filter_.measurement(state, tau_ext, kinematics, J, rows)
     for name, value, expected in zip(("innovation", "H", "R"), compiled, reference,
