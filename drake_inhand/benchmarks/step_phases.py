@@ -15,8 +15,9 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
   building ν, H and R (compiled for the default models, ``measurement_kernel``), the
   correction, and "update: gain and covariance", the Joseph-form update and the gate.
 - Across all phases, the time inside the estimator's model of hand and object
-  (``EstimatorModel``: kinematics, gravity and the signed-distance queries, all calls into
-  pydrake).
+  (``EstimatorModel``): the finger kinematics (compiled, ``hand_kinematics``), and gravity
+  and the signed-distance queries (calls into pydrake; ``link_gap`` is the flat links'
+  gaps of the update).
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
 pass ends in the same state as the untimed ones (checked).
@@ -56,9 +57,10 @@ UPDATE_PARTS = (
     ("measurement", "update: measurement ν, H, R (9), (12)-(13)"),
     ("apply_correction", "update: correction, re-anchoring"),
 )
-# EstimatorModel methods the filter calls: each one is pydrake work (and its unpacking).
+# EstimatorModel methods the filter calls: pydrake work (and its unpacking), or the compiled
+# finger kinematics (finger_points, R_PL).
 MODEL_CALLS = ("set_configuration", "set_object_pose", "finger_points", "gravity_torques",
-               "link_object_distances", "nearest_surface_point", "R_PL")
+               "link_object_distances", "link_gap", "nearest_surface_point", "R_PL")
 
 
 class PhaseTimers:
