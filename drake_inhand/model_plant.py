@@ -126,8 +126,7 @@ class EstimatorModel:
     def object_shapes(self) -> list[tuple[object, RigidTransform]]:
         """The object's collision shapes with their poses X_OG in the object frame O."""
         inspector = self._scene_graph.model_inspector()
-        return [(inspector.GetShape(g), self._X_BG[g])
-                for g in sorted(self._object_geometries, key=lambda g: g.get_value())]
+        return [(inspector.GetShape(g), self._X_BG[g]) for g in self._object_geometry_order]
 
     def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
         """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
