@@ -439,7 +439,7 @@ class InHandFilter:
             # the surface), not the query's: at an edge, or with the estimate penetrating,
             # the direction of least penetration turns between the faces.
             gaps[i] = gap.distance * float(normals[i] @ gap.n_P)
-            p_PCw[i] = gap.p_PCo
+            p_PCw[i] = gap.p_PN
         return gaps, p_PCw
 
     def torque_model(self, state: FilterState, contacts):

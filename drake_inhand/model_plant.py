@@ -187,9 +187,9 @@ class EstimatorModel:
                 p_PCo=_apply(query.GetPoseInWorld(object_id), p_GCo), n_P=np.asarray(n_W)))
         return results
 
-    def link_gap(self, link: int) -> LinkObjectDistance:
-        """The signed distance of one link to the object (its closest geometry pair, any
-        distance), with the witness points and the object's outward normal, in P. A pair
+    def link_gap(self, link: int) -> SurfacePoint:
+        """The object's surface point nearest to one link (its closest geometry pair, at any
+        distance), the outward normal there and the link's signed distance, in P. A pair
         query is not subject to the collision filters, so links in contact are answered."""
         query = self._query_port.Eval(self._scene_graph_context)
         best = None
@@ -198,13 +198,8 @@ class EstimatorModel:
                 pair = query.ComputeSignedDistancePairClosestPoints(link_id, object_id)
                 if best is None or pair.distance < best.distance:
                     best = pair
-        object_id, link_id = best.id_B, best.id_A
-        R_BG, p_BG = self._R_BG[link_id]
-        return LinkObjectDistance(
-            link=link, distance=best.distance,
-            p_PCf=_apply(query.GetPoseInWorld(link_id), best.p_ACa), p_LCf=R_BG @ best.p_ACa + p_BG,
-            p_PCo=_apply(query.GetPoseInWorld(object_id), best.p_BCb),
-            n_P=np.asarray(best.nhat_BA_W))
+        return SurfacePoint(_apply(query.GetPoseInWorld(best.id_B), best.p_BCb),
+                            np.asarray(best.nhat_BA_W), best.distance)
 
     def _skip_links(self, skip: frozenset) -> None:
         """Filters the skipped links' pairs with the object out of the query itself: near
