@@ -344,7 +344,7 @@ def gap_jacobian(p_PO: np.ndarray, n_P: np.ndarray, p_PCo: np.ndarray) -> np.nda
 
     A flat link face touches the object over an area: where along the face is ill-defined,
     but how far it is from the surface is not. Its contact is measured by this gap, the
-    link's signed distance to the object at the estimated pose (``EstimatorModel.link_gap``).
+    link's signed distance to the object at the estimated pose (``EstimatorModel.link_gaps``).
     """
     n_P = np.asarray(n_P, dtype=float).reshape(-1, 3)
     r = np.asarray(p_PCo, dtype=float).reshape(-1, 3) - np.asarray(p_PO, dtype=float)

@@ -19,7 +19,8 @@ from pydrake.multibody.tree import RevoluteJoint, WeldJoint
 
 
 class HandKinematics:
-    """Link poses and finger-point Jacobians at joint angles q, for the links ``links``.
+    """Link poses and finger-point Jacobians at joint angles q, for the links ``links``, and
+    the joint torques of the weight of the bodies ``weights`` (all of the hand's).
 
     Parameters
     ----------
@@ -27,7 +28,7 @@ class HandKinematics:
     links : the bodies whose points are asked for; where : names the model in errors.
     """
 
-    def __init__(self, plant, joints, links, where: str):
+    def __init__(self, plant, joints, links, where: str, weights=()):
         parent_joint = {}
         for index in plant.GetJointIndices():
             joint = plant.get_joint(index)
@@ -36,7 +37,7 @@ class HandKinematics:
         world = plant.world_body().index()
         # Every body between a link and the world, parents before children.
         order: list[int] = []
-        for body in links:
+        for body in list(links) + list(weights):
             chain, index = [], body.index()
             while index != world and index not in order and index not in chain:
                 if index not in parent_joint:
@@ -82,10 +83,22 @@ class HandKinematics:
                 if self._column[r] >= 0:
                     self._moves[i, self._column[r]] = True
                 r = self._parent[r]
+        # The weights: each body's row, mass and centre of mass in its frame, and its joints.
+        self._weight_rows = np.array([row[body.index()] for body in weights], dtype=np.int64)
+        self._masses = np.array([body.default_mass() for body in weights])
+        self._p_BCm = np.array([body.default_com() for body in weights]).reshape(-1, 3)
+        self._weight_moves = np.zeros((len(weights), len(joints)), dtype=np.bool_)
+        for i, body in enumerate(weights):
+            r = row[body.index()]
+            while r >= 0:
+                if self._column[r] >= 0:
+                    self._weight_moves[i, self._column[r]] = True
+                r = self._parent[r]
         self.num_joints = len(joints)
         # Compiled (or loaded from numba's cache) now, not inside the first step.
         self.set_positions(np.zeros(self.num_joints))
         self.finger_points([0] if len(links) else [], np.zeros((min(len(links), 1), 3)))
+        self.gravity_torques(np.zeros(3))
 
     def set_positions(self, q: np.ndarray) -> None:
         self._q = np.ascontiguousarray(q, dtype=float)
@@ -100,6 +113,18 @@ class HandKinematics:
     def R_PL(self, link: int) -> np.ndarray:
         """(3, 3) orientation of link ``link``'s body frame in P."""
         return self._at_q()[0][self._link_rows[link]].copy()
+
+    def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every link's pose in P: R_PL (n, 3, 3) and p_PL (n, 3), in ``links`` order."""
+        R, p, _, _ = self._at_q()
+        return R[self._link_rows], p[self._link_rows]
+
+    def gravity_torques(self, g_P: np.ndarray) -> np.ndarray:
+        """τ_g (m,): the joint torques of the weights in gravity g_P (m/s², in P), Drake's
+        sign (the generalised force gravity applies): τ_k = Σ_b m_b g · (a_k × (p_b − o_k))."""
+        R, p, axes, origins = self._at_q()
+        return _gravity(R, p, axes, origins, self._weight_rows, self._weight_moves,
+                        self._masses, self._p_BCm, np.ascontiguousarray(g_P, dtype=float))
 
     def finger_points(self, links, p_LC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of the points
@@ -168,6 +193,24 @@ def _apply(A, x, t, out):
     """out = A x + t for a 3×3 A."""
     for u in range(3):
         out[u] = A[u, 0] * x[0] + A[u, 1] * x[1] + A[u, 2] * x[2] + t[u]
+
+
+@numba.njit(cache=True)
+def _gravity(R, p, axes, origins, rows, moves, masses, p_BCm, g):
+    tau = np.zeros(axes.shape[0])
+    centre = np.empty(3)
+    for b in range(rows.shape[0]):
+        _apply(R[rows[b]], p_BCm[b], p[rows[b]], centre)
+        for k in range(axes.shape[0]):
+            if not moves[b, k]:
+                continue
+            d0 = centre[0] - origins[k, 0]
+            d1 = centre[1] - origins[k, 1]
+            d2 = centre[2] - origins[k, 2]
+            a = axes[k]
+            tau[k] += masses[b] * (g[0] * (a[1] * d2 - a[2] * d1) + g[1] * (a[2] * d0 - a[0] * d2)
+                                   + g[2] * (a[0] * d1 - a[1] * d0))
+    return tau
 
 
 @numba.njit(cache=True)

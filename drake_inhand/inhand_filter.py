@@ -433,8 +433,9 @@ class InHandFilter:
         if sphere.all():
             return gaps, p_PCw
         normals, _ = surface_at_pose(state, contacts)
-        for i in np.flatnonzero(~sphere):
-            gap = self.model.link_gap(state.contacts[i].link)
+        flat = np.flatnonzero(~sphere)
+        for i, gap in zip(flat, self.model.link_gaps([state.contacts[i].link for i in flat]),
+                          strict=True):
             # The anchor's normal, kept from step to step (re-anchoring queries it from off
             # the surface), not the query's: at an edge, or with the estimate penetrating,
             # the direction of least penetration turns between the faces.

@@ -4,7 +4,10 @@ It is built from the same scenario as the simulator but never shares its state: 
 welded with its palm frame P at the origin of this model's world (so W ≡ P here), and the
 object is a free body placed at the *estimated* pose. One scratch context serves every query.
 
-Finger points and their Jacobians come from ``HandKinematics``, built from this plant.
+Finger points and their Jacobians come from ``HandKinematics``, built from this plant. The
+link–object distances come from ``convex_distance`` when every link and object shape is one
+it supports (boxes, spheres, capsules, meshes as their hulls), and from SceneGraph otherwise;
+a pair the compiled query cannot answer is asked of SceneGraph.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_inhand import models
+from drake_inhand.convex_distance import ShapeTable, convex_set
 from drake_inhand.hand_kinematics import HandKinematics
 from drake_inhand.scenario import Scenario
 from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directives, hand_joints
@@ -58,9 +62,11 @@ class EstimatorModel:
     Parameters
     ----------
     scenario : the hand and object models and the hand's place in the world (for gravity).
+    compiled_distances : False: SceneGraph answers every distance query (the reference the
+        compiled ones are tested against).
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, compiled_distances: bool = True):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
         R_WP = scenario.hand.X_WP.GetDeterministicValue().rotation().matrix()
@@ -87,7 +93,9 @@ class EstimatorModel:
         welded = {body.index() for body in plant.GetBodiesWeldedTo(
             plant.GetBodyByName(scenario.hand.palm_body, hand))}
         self.link_is_felt = [body.index() not in welded for body in links]
-        self._kinematics = HandKinematics(plant, joints, links, scenario.hand.model)
+        weights = [plant.get_body(index) for index in plant.GetBodyIndices(hand)]
+        self._kinematics = HandKinematics(plant, joints, links, scenario.hand.model, weights)
+        self._g_P = np.array(plant.gravity_field().gravity_vector())
         inspector = scene_graph.model_inspector()
         self._geometry_link = {}
         for i, body in enumerate(links):
@@ -118,6 +126,35 @@ class EstimatorModel:
         self._scene_graph_context = scene_graph_context
         self._link_geometries = [plant.GetCollisionGeometriesForBody(body) for body in links]
         self._skipped = (frozenset(), None)  # links left out of distance queries, filter id
+        self._q, self._X_PO, self._plant_synced = np.zeros(len(joints)), RigidTransform(), False
+        self._R_PO, self._p_PO = np.eye(3), np.zeros(3)
+        self._body_poses = None
+        self._shapes = self._shape_table(inspector) if compiled_distances else None
+        # Pairs the compiled query could not answer, asked of SceneGraph instead.
+        self.distance_fallbacks = 0
+        if self._shapes is not None:
+            # Compiled (or loaded from numba's cache) now, not inside the first step.
+            self._nearest_pairs(np.zeros(len(links), dtype=bool), 0.0)
+
+    def _shape_table(self, inspector):
+        """The compiled distance query's shapes and its (object, link) pairs, or None when a
+        shape is one it does not support. Bodies: the links in order, then the object."""
+        object_body = len(self._link_geometries)
+        sets, pairs, pair_ids = [], [], []
+        object_sets = []
+        for g in self._object_geometry_order:
+            object_sets.append(len(sets))
+            sets.append(convex_set(inspector.GetShape(g), self._X_BG[g]))
+        for link, geometries in enumerate(self._link_geometries):
+            for g in geometries:
+                for o, object_id in zip(object_sets, self._object_geometry_order, strict=True):
+                    pairs.append((o, len(sets), object_body, link, link))
+                    pair_ids.append((link, g, object_id))
+                sets.append(convex_set(inspector.GetShape(g), self._X_BG[g]))
+        if any(s is None for s in sets):
+            return None
+        pairs = np.array(pairs, dtype=np.int64).reshape(-1, 5)
+        return ShapeTable(sets), pairs, pair_ids
 
     @property
     def num_joints(self) -> int:
@@ -130,13 +167,27 @@ class EstimatorModel:
 
     def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
         """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
-        self._plant.SetPositions(self._plant_context, self._hand, q)
-        self._kinematics.set_positions(q)
+        self._q = np.array(q, dtype=float)
+        self._kinematics.set_positions(self._q)
         self.set_object_pose(X_PO)
 
     def set_object_pose(self, X_PO: RigidTransform) -> None:
         """The object pose X_PO alone, the joint angles kept."""
-        self._plant.SetFreeBodyPose(self._plant_context, self._object_body, X_PO)
+        self._X_PO = X_PO
+        X34 = X_PO.GetAsMatrix34()
+        self._R_PO, self._p_PO = X34[:, :3], X34[:, 3]
+        self._body_poses = None  # the links' and the object's, for the compiled query
+        self._plant_synced = False
+
+    def plant_context(self):
+        """The plant's context at the current configuration. The compiled kinematics and
+        distances do not need it, so it is brought up to date only when asked for: pydrake
+        spends 10–20 µs a step setting it."""
+        if not self._plant_synced:
+            self._plant.SetPositions(self._plant_context, self._hand, self._q)
+            self._plant.SetFreeBodyPose(self._plant_context, self._object_body, self._X_PO)
+            self._plant_synced = True
+        return self._plant_context
 
     def R_PL(self, link: int) -> np.ndarray:
         """(3, 3) orientation of a link's body frame L in P at the current configuration."""
@@ -154,14 +205,26 @@ class EstimatorModel:
 
     def gravity_torques(self) -> np.ndarray:
         """τ_g (m,) at the current configuration (Drake's sign: right-hand side of the dynamics)."""
-        tau = self._plant.CalcGravityGeneralizedForces(self._plant_context)
-        return tau[self._v_indices]
+        return self._kinematics.gravity_torques(self._g_P)
 
     def link_object_distances(self, max_distance: float, skip=frozenset()
                               ) -> list[LinkObjectDistance]:
         """Per hand link not in ``skip``, its closest approach to the object within
         ``max_distance`` (m)."""
+        if self._shapes is not None:
+            asked = np.ones(len(self.link_names), dtype=bool)
+            asked[list(skip)] = False
+            results = []
+            nearest = self._nearest_pairs(asked, max_distance)
+            R_PB, p_PB = self._body_poses
+            for link, pair in sorted(nearest.items()):
+                distance, p_PCo, p_PCf, n_P = pair
+                results.append(LinkObjectDistance(
+                    link=link, distance=distance, p_PCf=p_PCf,
+                    p_LCf=R_PB[link].T @ (p_PCf - p_PB[link]), p_PCo=p_PCo, n_P=n_P))
+            return results
         self._skip_links(frozenset(skip))
+        self.plant_context()
         query = self._query_port.Eval(self._scene_graph_context)
         best = {}  # link -> (distance, pair, object geometry is A)
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance):
@@ -187,19 +250,56 @@ class EstimatorModel:
                 p_PCo=_apply(query.GetPoseInWorld(object_id), p_GCo), n_P=np.asarray(n_W)))
         return results
 
-    def link_gap(self, link: int) -> SurfacePoint:
-        """The object's surface point nearest to one link (its closest geometry pair, at any
-        distance), the outward normal there and the link's signed distance, in P. A pair
-        query is not subject to the collision filters, so links in contact are answered."""
+    def link_gaps(self, links) -> list[SurfacePoint]:
+        """Per link of ``links``, the object's surface point nearest to it (its closest
+        geometry pair, at any distance), the outward normal there and the link's signed
+        distance, in P. Links in contact are answered too: neither query here is subject to
+        the collision filters."""
+        if self._shapes is not None:
+            asked = np.zeros(len(self.link_names), dtype=bool)
+            asked[links] = True
+            nearest = self._nearest_pairs(asked, np.inf)
+            return [SurfacePoint(nearest[link][1], nearest[link][3], nearest[link][0])
+                    for link in links]
+        gaps = []
+        for link in links:
+            best = min((self._drake_pair(link_id, object_id)
+                        for link_id in self._link_geometries[link]
+                        for object_id in self._object_geometry_order), key=lambda pair: pair[0])
+            gaps.append(SurfacePoint(best[1], best[3], best[0]))
+        return gaps
+
+    def _nearest_pairs(self, asked: np.ndarray, max_distance: float) -> dict:
+        """Per link where ``asked`` (a mask over the links), its nearest pair within
+        ``max_distance``: (distance, object witness p_PCo, link witness p_PCf, outward object
+        normal n_P), from the compiled query, or SceneGraph's where that failed."""
+        table, pairs, pair_ids = self._shapes
+        if self._body_poses is None:
+            R_PL, p_PL = self._kinematics.link_poses()
+            self._body_poses = (np.concatenate([R_PL, self._R_PO[None]]),
+                                np.concatenate([p_PL, self._p_PO[None]]))
+        distance, a_P, b_P, n_P, failed = table.nearest(pairs, asked, *self._body_poses,
+                                                        max_distance)
+        distances = distance.tolist()
+        best = {link: (distances[link], a_P[link], b_P[link], n_P[link])
+                for link in np.flatnonzero(distance <= max_distance).tolist()}
+        if failed.any():
+            for k in np.flatnonzero(failed).tolist():
+                self.distance_fallbacks += 1
+                link, link_id, object_id = pair_ids[k]
+                pair = self._drake_pair(link_id, object_id)
+                if pair[0] <= max_distance and (link not in best or pair[0] < best[link][0]):
+                    best[link] = pair
+        return best
+
+    def _drake_pair(self, link_id, object_id):
+        """SceneGraph's closest points of one link geometry and one object geometry:
+        (distance, object witness, link witness, outward object normal), in P."""
+        self.plant_context()
         query = self._query_port.Eval(self._scene_graph_context)
-        best = None
-        for link_id in self._link_geometries[link]:
-            for object_id in self._object_geometry_order:
-                pair = query.ComputeSignedDistancePairClosestPoints(link_id, object_id)
-                if best is None or pair.distance < best.distance:
-                    best = pair
-        return SurfacePoint(_apply(query.GetPoseInWorld(best.id_B), best.p_BCb),
-                            np.asarray(best.nhat_BA_W), best.distance)
+        pair = query.ComputeSignedDistancePairClosestPoints(link_id, object_id)
+        return (pair.distance, _apply(query.GetPoseInWorld(object_id), pair.p_BCb),
+                _apply(query.GetPoseInWorld(link_id), pair.p_ACa), np.asarray(pair.nhat_BA_W))
 
     def _skip_links(self, skip: frozenset) -> None:
         """Filters the skipped links' pairs with the object out of the query itself: near
@@ -220,6 +320,7 @@ class EstimatorModel:
     def nearest_surface_point(self, p_PQ: np.ndarray, threshold: float = 0.05):
         """The object's surface point nearest to Q (SurfacePoint), or None if none is within
         ``threshold`` (m). Point queries use the true (non-convex) object surface."""
+        self.plant_context()
         query = self._query_port.Eval(self._scene_graph_context)
         surface, best = None, np.inf
         for result in query.ComputeSignedDistanceToPoint(p_PQ, threshold):

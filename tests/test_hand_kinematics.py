@@ -23,7 +23,7 @@ def model():
 
 
 def drake_point(m: EstimatorModel, link: int, p_LC: np.ndarray):
-    plant, context = m._plant, m._plant_context
+    plant, context = m._plant, m.plant_context()
     frame = plant.GetBodyByName(m.link_names[link]).body_frame()
     world = plant.world_frame()
     position = plant.CalcPointsPositions(context, frame, p_LC, world)[:, 0]
@@ -46,8 +46,17 @@ def test_points_and_jacobians_are_the_plants(model, seed):
         np.testing.assert_allclose(positions[i], position, atol=1e-12)
         np.testing.assert_allclose(J[3 * i: 3 * i + 3], J_drake, atol=1e-12)
         body = model._plant.GetBodyByName(model.link_names[link])
-        R_drake = model._plant.EvalBodyPoseInWorld(model._plant_context, body).rotation()
+        R_drake = model._plant.EvalBodyPoseInWorld(model.plant_context(), body).rotation()
         np.testing.assert_allclose(model.R_PL(link), R_drake.matrix(), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gravity_torques_are_the_plants(model, seed):
+    q = np.random.default_rng(seed).uniform(-0.3, 1.6, model.num_joints)
+    model.set_configuration(q, RigidTransform())
+    tau_g = model._plant.CalcGravityGeneralizedForces(model.plant_context())[model._v_indices]
+    assert np.abs(tau_g).max() > 1e-3
+    np.testing.assert_allclose(model.gravity_torques(), tau_g, rtol=0, atol=1e-12)
 
 
 def test_a_new_configuration_replaces_the_last(model):

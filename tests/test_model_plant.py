@@ -76,7 +76,7 @@ def test_link_distances_are_those_of_the_object_at_its_estimated_pose(model):
     assert [d.link for d in m.link_object_distances(0.005)] == [d.link for d in near]
 
 
-def test_link_gap_is_the_links_signed_distance_and_follows_the_object(model):
+def test_link_gaps_are_the_links_signed_distances_and_follow_the_object(model):
     scenario, m = model
     q = closed_hand(scenario)
     X_PO = scenario.object.X_PO.GetDeterministicValue()
@@ -84,20 +84,22 @@ def test_link_gap_is_the_links_signed_distance_and_follows_the_object(model):
     flat = [d for d in m.link_object_distances(0.005) if d.link not in m.link_spheres]
     assert flat, "a flat link reaches the brush at its initial pose"
     near = flat[0]
-    gap = m.link_gap(near.link)
+    (gap,) = m.link_gaps([near.link])
     assert gap.distance == pytest.approx(near.distance, abs=1e-9)
     np.testing.assert_allclose(gap.n_P, near.n_P, atol=1e-6)
     # Links in contact are skipped by the detection query, not by this one.
     m.link_object_distances(0.005, frozenset([near.link]))
-    assert m.link_gap(near.link).distance == pytest.approx(near.distance, abs=1e-9)
+    assert m.link_gaps([near.link])[0].distance == pytest.approx(near.distance, abs=1e-9)
     # Moving the object 1 mm towards the link closes the gap by 1 mm.
     towards = RigidTransform(X_PO.rotation(), X_PO.translation() + 0.001 * gap.n_P)
     m.set_configuration(q, towards)
-    assert m.link_gap(near.link).distance == pytest.approx(gap.distance - 0.001, abs=1e-6)
-    # The link's own gap only: another link's is another number.
+    assert m.link_gaps([near.link])[0].distance == pytest.approx(gap.distance - 0.001,
+                                                                   abs=1e-6)
+    # Each link's own gap, in the order asked: another link's is another number.
     m.set_configuration(q, X_PO)
     other = next(d for d in m.link_object_distances(0.05) if d.link != near.link)
-    assert m.link_gap(other.link).distance == pytest.approx(other.distance, abs=1e-9)
+    gaps = m.link_gaps([other.link, near.link])
+    assert [g.distance for g in gaps] == pytest.approx([other.distance, near.distance], abs=1e-9)
 
 
 def test_surface_query_gives_the_outward_normal(model):

@@ -16,7 +16,7 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
   correction, and "update: gain and covariance", the Joseph-form update and the gate.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``): the finger kinematics (compiled, ``hand_kinematics``), and gravity
-  and the signed-distance queries (calls into pydrake; ``link_gap`` is the flat links'
+  and the signed-distance queries (calls into pydrake; ``link_gaps`` is the flat links'
   gaps of the update).
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
@@ -60,7 +60,7 @@ UPDATE_PARTS = (
 # EstimatorModel methods the filter calls: pydrake work (and its unpacking), or the compiled
 # finger kinematics (finger_points, R_PL).
 MODEL_CALLS = ("set_configuration", "set_object_pose", "finger_points", "gravity_torques",
-               "link_object_distances", "link_gap", "nearest_surface_point", "R_PL")
+               "link_object_distances", "link_gaps", "nearest_surface_point", "R_PL")
 
 
 class PhaseTimers:
