@@ -134,26 +134,20 @@ def _cholesky(S):
 
 
 @numba.njit(cache=True)
-def _subtract_row(X, i, j, factor):
-    """Row i of X minus factor times row j, in place."""
-    for c in range(X.shape[1]):
-        X[i, c] -= factor * X[j, c]
-
-
-@numba.njit(cache=True)
-def _cholesky_solve(L, B):
-    """X with L Lᵀ X = B: forward, then back substitution, row by row."""
-    k = B.shape[0]
-    X = B.copy()
-    for i in range(k):
-        for j in range(i):
-            _subtract_row(X, i, j, L[i, j])
-        X[i] /= L[i, i]
-    for i in range(k - 1, -1, -1):
-        for j in range(i + 1, k):
-            _subtract_row(X, i, j, L[j, i])
-        X[i] /= L[i, i]
-    return X
+def _lower_inverse(L):
+    """L⁻¹ of a lower triangular L with a positive diagonal (forward substitution on I): the
+    solves with S = L Lᵀ are then two matrix products, which BLAS does faster than
+    substitution row by row."""
+    k = L.shape[0]
+    M = np.zeros((k, k))
+    for j in range(k):
+        M[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, k):
+            v = 0.0
+            for c in range(j, i):
+                v -= L[i, c] * M[c, j]
+            M[i, j] = v / L[i, i]
+    return M
 
 
 @numba.njit(cache=True)
@@ -172,14 +166,16 @@ def _joseph(P, innovation, H, R):
     B[:, 0] = innovation
     HPt = np.ascontiguousarray(PHt.T)
     B[:, 1:] = HPt
-    solved = _cholesky_solve(L, B)
+    M = _lower_inverse(L)
+    solved = np.ascontiguousarray(M.T) @ (M @ B)  # S⁻¹ B = L⁻ᵀ L⁻¹ B
     nis = 0.0
     for i in range(k):
         nis += innovation[i] * solved[i, 0]
     KT = np.ascontiguousarray(solved[:, 1:])  # Kᵀ = S⁻¹ (P Hᵀ)ᵀ
     K = np.ascontiguousarray(KT.T)
+    # (I − KH) P (I − KH)ᵀ + K R Kᵀ = A − (A Hᵀ − K R) Kᵀ with A = (I − KH) P.
     A = P - K @ HPt
-    P_post = A - (A @ HT) @ KT + (K @ R) @ KT
+    P_post = A - (A @ HT - K @ R) @ KT
     return S, True, nis, K @ innovation, 0.5 * (P_post + P_post.T)
 
 
