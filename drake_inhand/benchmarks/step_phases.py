@@ -15,9 +15,9 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
   building ν, H and R (compiled for the default models, ``measurement_kernel``), the
   correction, and "update: gain and covariance", the Joseph-form update and the gate.
 - Across all phases, the time inside the estimator's model of hand and object
-  (``EstimatorModel``): the finger kinematics (compiled, ``hand_kinematics``), and gravity
-  and the signed-distance queries (calls into pydrake; ``link_gaps`` is the flat links'
-  gaps of the update).
+  (``EstimatorModel``): the finger kinematics and gravity (compiled, ``hand_kinematics``),
+  the link–object distances (compiled, ``convex_distance``; ``link_gaps`` is the flat
+  links' gaps of the update), and the surface points of re-anchoring (SceneGraph).
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
 pass ends in the same state as the untimed ones (checked).
@@ -57,8 +57,8 @@ UPDATE_PARTS = (
     ("measurement", "update: measurement ν, H, R (9), (12)-(13)"),
     ("apply_correction", "update: correction, re-anchoring"),
 )
-# EstimatorModel methods the filter calls: pydrake work (and its unpacking), or the compiled
-# finger kinematics (finger_points, R_PL).
+# EstimatorModel methods the filter calls: compiled kinematics, gravity and distances, and
+# pydrake's point query (nearest_surface_point).
 MODEL_CALLS = ("set_configuration", "set_object_pose", "finger_points", "gravity_torques",
                "link_object_distances", "link_gaps", "nearest_surface_point", "R_PL")
 
@@ -173,7 +173,7 @@ def format_result(r: dict) -> str:
              f"  {'phase':<40} {'µs/step':>8} {'share':>7}"]
     model = r["model_calls_us"]
     rows = (list(r["phases_us"].items()) + list(r["update_parts_us"].items())
-            + [("in EstimatorModel (pydrake), all phases", sum(model.values()))]
+            + [("in EstimatorModel, all phases", sum(model.values()))]
             + [(f"  {attribute}", value) for attribute, value in model.items()])
     for label, value in rows:
         lines.append(f"  {label:<40} {value:>8.1f} {100 * value / total:>6.1f} %")
