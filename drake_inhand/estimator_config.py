@@ -89,9 +89,9 @@ class EstimatorConfig:
     # "at_measurement" (the paper's eq. 8 linearised at the measured joints: J⁺ of the same
     # mismatch, in joint space).
     position_model: str = "cartesian"
-    # Run the update compiled (measurement_kernel.py) with the default models ("cartesian",
-    # "hard_finger"); false, or any other model: numpy, the reference. The same estimates to
-    # within rounding.
+    # Run the update and the pose arithmetic compiled (measurement_kernel.py, motion_kernel.py)
+    # with the default models ("cartesian", "hard_finger"); false, or any other model: numpy,
+    # the reference. The same estimates to within rounding.
     compiled_update: bool = True
     # Contact position model error (m) at a fingertip sphere: penetration, compliance.
     sigma_contact_position: float = 0.001 * CALIBRATED_K

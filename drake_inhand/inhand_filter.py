@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from threadpoolctl import ThreadpoolController
 
 from drake_inhand import contact_detection as cd
-from drake_inhand import ekf, measurement_kernel
+from drake_inhand import ekf, measurement_kernel, motion_kernel
 from drake_inhand import grasp_models as gm
 from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.joint_readings import screen_readings
@@ -189,6 +189,7 @@ class InHandFilter:
                          and self.force_dim == 3)
         if self.compiled:
             measurement_kernel.warm_up()
+            motion_kernel.warm_up()
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -329,10 +330,16 @@ class InHandFilter:
                 self.model.set_configuration(state.q_prev, state.X_PO)
                 positions, J = self.model.finger_points(
                     list(links), np.array([c.p_LCf for c in state.contacts]))
-            v_dt, w_dt = gm.object_twist(state.p_PO, positions, J,
-                                         self.joint_displacement(state, q, v, dt),
-                                         self.config.rotation_damping_length)
-            state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt, 1.0)
+            displacement = self.joint_displacement(state, q, v, dt)
+            if self.compiled:
+                state.R_PO, state.p_PO = motion_kernel.predict_pose(
+                    state.R_PO, state.p_PO, np.ascontiguousarray(positions),
+                    np.ascontiguousarray(J), displacement, self.config.rotation_damping_length)
+            else:
+                v_dt, w_dt = gm.object_twist(state.p_PO, positions, J, displacement,
+                                             self.config.rotation_damping_length)
+                state.R_PO, state.p_PO = gm.predict_pose(state.R_PO, state.p_PO, v_dt, w_dt,
+                                                         1.0)
         # A step much longer than the last (samples lost) is time unseen: a finger may have
         # touched and moved the object in it, as between steps with contacts.
         unseen = dt > self.longest_expected_step(state)
@@ -499,7 +506,10 @@ class InHandFilter:
 
     def apply_correction(self, state: FilterState, delta: np.ndarray, contacts) -> None:
         state.p_PO = state.p_PO + delta[:3]
-        state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
+        if self.compiled:
+            state.R_PO = motion_kernel.rotate(state.R_PO, np.ascontiguousarray(delta[3:6]))
+        else:
+            state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.set_object_pose(state.X_PO)
         blocks = delta[6:].reshape(len(state.contacts), self.block)

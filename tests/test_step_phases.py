@@ -28,7 +28,7 @@ def test_phases_account_for_the_step(tmp_path, capsys):
     assert 0.0 < sum(model.values()) < total
     assert model["link_object_distances"] > 0.0 and model["finger_points"] > 0.0
     assert result["step_ms_median"] > 0.0
-    assert "in EstimatorModel (pydrake), all phases" in capsys.readouterr().out
+    assert "in EstimatorModel, all phases" in capsys.readouterr().out
 
 
 def test_a_scenario_without_enough_contacts_is_an_error_that_names_it(capsys):
