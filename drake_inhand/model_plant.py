@@ -83,7 +83,6 @@ class EstimatorModel:
         joints = hand_joints(plant, hand)
         self.joint_names = [joint.name() for joint in joints]
         self._hand = hand
-        self._v_indices = np.array([joint.velocity_start() for joint in joints])
         self.joint_damping = np.array([joint.default_damping() for joint in joints])
         self._object_body = plant.GetBodyByName(scenario.object.body,
                                                 plant.GetModelInstanceByName(OBJECT))
@@ -298,8 +297,13 @@ class EstimatorModel:
         self.plant_context()
         query = self._query_port.Eval(self._scene_graph_context)
         pair = query.ComputeSignedDistancePairClosestPoints(link_id, object_id)
-        return (pair.distance, _apply(query.GetPoseInWorld(object_id), pair.p_BCb),
-                _apply(query.GetPoseInWorld(link_id), pair.p_ACa), np.asarray(pair.nhat_BA_W))
+        # SceneGraph orders the pair by id, whatever the order asked for.
+        if pair.id_A == link_id:
+            p_GCf, p_GCo, n_P = pair.p_ACa, pair.p_BCb, np.asarray(pair.nhat_BA_W)
+        else:
+            p_GCf, p_GCo, n_P = pair.p_BCb, pair.p_ACa, -np.asarray(pair.nhat_BA_W)
+        return (pair.distance, _apply(query.GetPoseInWorld(object_id), p_GCo),
+                _apply(query.GetPoseInWorld(link_id), p_GCf), n_P)
 
     def _skip_links(self, skip: frozenset) -> None:
         """Filters the skipped links' pairs with the object out of the query itself: near

@@ -25,6 +25,7 @@ from drake_inhand.scenario import load_scenario
 BOTTLE = str(MODELS_DIR / "objects" / "bottle.obj")
 SHAPES = {
     "bottle": Convex(BOTTLE),
+    "big_bottle": Convex(BOTTLE, 1.5),
     "link": Box(0.0196, 0.0196, 0.054),
     "handle": Box(0.16, 0.03, 0.022),
     "tip": Sphere(0.012),
@@ -32,7 +33,7 @@ SHAPES = {
 }
 PAIRS = [("bottle", "link"), ("bottle", "tip"), ("bottle", "capsule"), ("bottle", "handle"),
          ("handle", "link"), ("handle", "tip"), ("handle", "capsule"), ("link", "tip"),
-         ("tip", "handle"), ("capsule", "link")]
+         ("tip", "handle"), ("capsule", "link"), ("big_bottle", "link")]
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +70,7 @@ def test_distances_are_scene_graphs_and_certified(scene, pair):
     signs = set()
     for _ in range(60):
         R = RollPitchYaw(rng.uniform(-np.pi, np.pi, 3)).ToRotationMatrix()
-        p = rng.uniform(-0.05, 0.05, 3)
+        p = rng.uniform(-1.0, 1.0, 3) * (0.08 if pair[0] == "big_bottle" else 0.05)
         plant.SetFreeBodyPose(plant_context, bodies[pair[0]], RigidTransform())
         plant.SetFreeBodyPose(plant_context, bodies[pair[1]], RigidTransform(R, p))
         query = scene_graph.get_query_output_port().Eval(

@@ -22,6 +22,11 @@ def model():
     return EstimatorModel(scenario)
 
 
+def velocity_indices(m: EstimatorModel) -> list[int]:
+    """Where the measured joints are among the plant's velocities."""
+    return [m._plant.GetJointByName(name).velocity_start() for name in m.joint_names]
+
+
 def drake_point(m: EstimatorModel, link: int, p_LC: np.ndarray):
     plant, context = m._plant, m.plant_context()
     frame = plant.GetBodyByName(m.link_names[link]).body_frame()
@@ -29,7 +34,7 @@ def drake_point(m: EstimatorModel, link: int, p_LC: np.ndarray):
     position = plant.CalcPointsPositions(context, frame, p_LC, world)[:, 0]
     J = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame, p_LC,
                                                 world, world)
-    return position, J[:, m._v_indices]
+    return position, J[:, velocity_indices(m)]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -54,7 +59,8 @@ def test_points_and_jacobians_are_the_plants(model, seed):
 def test_gravity_torques_are_the_plants(model, seed):
     q = np.random.default_rng(seed).uniform(-0.3, 1.6, model.num_joints)
     model.set_configuration(q, RigidTransform())
-    tau_g = model._plant.CalcGravityGeneralizedForces(model.plant_context())[model._v_indices]
+    tau_g = model._plant.CalcGravityGeneralizedForces(model.plant_context())[
+        velocity_indices(model)]
     assert np.abs(tau_g).max() > 1e-3
     np.testing.assert_allclose(model.gravity_torques(), tau_g, rtol=0, atol=1e-12)
 

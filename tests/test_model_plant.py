@@ -126,3 +126,20 @@ def test_gravity_torques_are_expressed_in_the_palm_frame(model):
     tau_g = m.gravity_torques()
     assert tau_g.shape == (16,)
     assert np.all(tau_g[[1, 5, 9]] > 0.0)
+
+
+def test_scene_graphs_pair_answer_is_read_whichever_id_comes_first(model):
+    """SceneGraph orders a pair by its ids: asked the other way round, the witnesses swap
+    and the normal turns, and the reading must follow."""
+    scenario, m = model
+    m.set_configuration(closed_hand(scenario), scenario.object.X_PO.GetDeterministicValue())
+    link = m.link_names.index("link_15.0")
+    link_id, object_id = m._link_geometries[link][0], m._object_geometry_order[0]
+    distance, on_object, on_link, n_P = m._drake_pair(link_id, object_id)
+    swapped = m._drake_pair(object_id, link_id)
+    assert swapped[0] == pytest.approx(distance)
+    np.testing.assert_allclose(swapped[1], on_link, atol=1e-12)
+    np.testing.assert_allclose(swapped[2], on_object, atol=1e-12)
+    np.testing.assert_allclose(swapped[3], -n_P, atol=1e-12)
+    # The normal points from the object's witness to the link's, the distance's sign.
+    np.testing.assert_allclose(on_link - on_object, distance * n_P, atol=1e-9)
