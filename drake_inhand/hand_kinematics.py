@@ -74,31 +74,28 @@ class HandKinematics:
             X_D = X_MC if X_FM is None else X_FM @ X_MC
             self._R_A[r], self._p_A[r] = X_BF.rotation().matrix(), X_BF.translation()
             self._R_D[r], self._p_D[r] = X_D.rotation().matrix(), X_D.translation()
+        self.num_joints = len(joints)
         self._link_rows = np.array([row[body.index()] for body in links])
-        # moves[i, k]: joint k is between link i and the world.
-        self._moves = np.zeros((len(links), len(joints)), dtype=np.bool_)
-        for i, body in enumerate(links):
-            r = row[body.index()]
-            while r >= 0:
-                if self._column[r] >= 0:
-                    self._moves[i, self._column[r]] = True
-                r = self._parent[r]
+        self._moves = self._moved_by([row[body.index()] for body in links])
         # The weights: each body's row, mass and centre of mass in its frame, and its joints.
         self._weight_rows = np.array([row[body.index()] for body in weights], dtype=np.int64)
         self._masses = np.array([body.default_mass() for body in weights])
         self._p_BCm = np.array([body.default_com() for body in weights]).reshape(-1, 3)
-        self._weight_moves = np.zeros((len(weights), len(joints)), dtype=np.bool_)
-        for i, body in enumerate(weights):
-            r = row[body.index()]
-            while r >= 0:
-                if self._column[r] >= 0:
-                    self._weight_moves[i, self._column[r]] = True
-                r = self._parent[r]
-        self.num_joints = len(joints)
+        self._weight_moves = self._moved_by(self._weight_rows)
         # Compiled (or loaded from numba's cache) now, not inside the first step.
         self.set_positions(np.zeros(self.num_joints))
         self.finger_points([0] if len(links) else [], np.zeros((min(len(links), 1), 3)))
         self.gravity_torques(np.zeros(3))
+
+    def _moved_by(self, rows) -> np.ndarray:
+        """moves[i, k]: joint k is between the body in row rows[i] and the world."""
+        moves = np.zeros((len(rows), self.num_joints), dtype=np.bool_)
+        for i, r in enumerate(rows):
+            while r >= 0:
+                if self._column[r] >= 0:
+                    moves[i, self._column[r]] = True
+                r = self._parent[r]
+        return moves
 
     def set_positions(self, q: np.ndarray) -> None:
         self._q = np.ascontiguousarray(q, dtype=float)

@@ -65,3 +65,4 @@ def predict_pose(R_PO, p_PO, p_PCf, J, qdot, rotation_damping_length):
 def warm_up() -> None:
     """Loads (or compiles, the first time on a machine) the kernels before the first step."""
     predict_pose(np.eye(3), np.zeros(3), np.zeros((1, 3)), np.zeros((3, 1)), np.zeros(1), 0.0)
+    rotate(np.eye(3), np.zeros(3))  # called alone too, by the correction
