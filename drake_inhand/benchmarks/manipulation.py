@@ -1,0 +1,162 @@
+"""The paper's Exp. 3 protocol: tracking starts with the grasp already made, at the
+manipulation.
+
+    python -m drake_inhand.benchmarks.manipulation --seeds 0-9 --json out/manipulation.json
+
+In Pfanne & Chalon's Exp. 3 the brush was already held when the estimate began: the vision
+system gave the initial pose of the grasped brush, and the fingers turned it back and forth.
+``drake-inhand evaluate`` starts every run before the hand closes, so the in-hand rotation
+is also judged on the grasp's closing, in which the brush rolls by about 30° about its
+handle. Here each seed is simulated once without the estimator, and its log is replayed
+from the start of the manipulation (the waypoint before the first ``manipulate`` one, or
+``--start``): from the vision estimate taken then (truth at that instant plus the seed's
+error, σ as the scenario states), and from the true pose. The estimator finds its contacts
+at its first steps. No tracking keeps the initial estimate, so its error from the true pose
+is how far the object moves in the window.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+from pathlib import Path
+
+from drake_inhand.estimator_config import parse_override
+from drake_inhand.evaluate import (
+    PAPER,
+    RunJob,
+    format_axes_table,
+    job_scenario,
+    median_table,
+    parse_seeds,
+    run_all,
+    write_medians_and_runs,
+)
+from drake_inhand.scenario import scenario_names
+
+DEFAULT_SCENARIO = "inhand_rotation"
+
+
+@dc.dataclass(frozen=True)
+class WindowJob:
+    """One seed's replay from ``start`` (s; None: the scenario's manipulation start)."""
+
+    run: RunJob
+    start: float | None = None
+
+
+def window_start(job: WindowJob) -> float:
+    """The time (s) the replay starts at, inside the scenario's duration."""
+    from drake_inhand.simulate import manipulation_start
+
+    scenario = job_scenario(job.run)
+    start = manipulation_start(scenario) if job.start is None else job.start
+    if not 0.0 <= start < scenario.duration:
+        raise ValueError(f"{job.run.scenario}: --start must lie in [0, {scenario.duration}) s, "
+                         f"the scenario's duration; got {start} s")
+    return start
+
+
+def log_from(log, start: float):
+    """The JointLog ``log`` from its first sample at or after ``start`` (s)."""
+    from drake_inhand.sensors import STAMP_TOLERANCE
+
+    window = log.rows(log.t >= start - STAMP_TOLERANCE)
+    if window.num_samples < 2:
+        raise ValueError(f"{log.source}: fewer than 2 samples from {start} s on")
+    return window
+
+
+def replay_window(job: WindowJob) -> dict:
+    """Simulates the job's seed without the estimator, replays its log from the window's
+    start, and returns the replay's summary."""
+    from pydrake.math import RigidTransform
+
+    from drake_inhand.logs.joint_log import from_native
+    from drake_inhand.model_plant import EstimatorModel
+    from drake_inhand.replay import prepare_log, run_replay
+    from drake_inhand.simulate import run_simulation
+    from drake_inhand.simulation import vision_initial_estimate
+
+    scenario = job_scenario(job.run)
+    start = window_start(job)
+    simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
+    log = from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
+                                     duration=job.run.duration, progress=False).log,
+                      f"{job.run.scenario} seed {job.run.seed}")
+    window = log_from(log, start)
+    # The vision estimate of the grasped object: the truth then, with the seed's error
+    # (none with exact_start, which job_scenario has set).
+    X_PO_init = vision_initial_estimate(scenario, RigidTransform(window.X_PO_true[0]),
+                                        job.run.seed)
+    window = dc.replace(window, X_PO_init=X_PO_init.GetAsMatrix4())
+    prepared = prepare_log(window, EstimatorModel(scenario).joint_names)
+    result = run_replay(job.run.scenario, scenario, prepared, progress=False)
+    return result.summary() | {"seed": job.run.seed, "start_s": float(window.t[0]),
+                               "exact_start": job.run.exact_start,
+                               "estimator_overrides": dict(job.run.estimator_overrides)}
+
+
+def format_table(tables: dict) -> str:
+    """Per scenario and start: no tracking, EKF, the paper's Exp. 3, F1 and 3σ coverage."""
+    lines = ["| scenario | estimate starts at | no tracking | EKF | paper (EKF) | contact F1 |",
+             "|---|---|---|---|---|---|"]
+    for start, table in tables.items():
+        for name, row in table.items():
+            mm, deg = PAPER.get(name, {"ekf": (None, None)})["ekf"]
+            paper = "—" if mm is None else f"{mm:.1f} mm, {deg:.1f}°"
+            lines.append(f"| {name} | {start} | {row['no_tracking_mm']:.1f} mm, "
+                         f"{row['no_tracking_deg']:.1f}° | {row['ekf_mm']:.1f} mm, "
+                         f"{row['ekf_deg']:.1f}° | {paper} | {row['contact_f1']:.2f} |")
+    return "\n".join(lines)
+
+
+STARTS = {False: "the vision estimate", True: "the true pose"}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m drake_inhand.benchmarks.manipulation",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="*", default=[DEFAULT_SCENARIO],
+                        help=f"default: {DEFAULT_SCENARIO}")
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--start", type=float, default=None,
+                        help="replay from this time (s); default: the manipulation's start")
+    parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
+    parser.add_argument("--json", type=Path, default=None, help="write runs and medians")
+    parser.add_argument("--estimator", action="append", default=[], metavar="FIELD=VALUE",
+                        help="set an estimator setting (SI), e.g. q_contact_position=0")
+    args = parser.parse_args(argv)
+    try:
+        overrides = dict(parse_override(text) for text in args.estimator)
+        seeds = parse_seeds(args.seeds)
+        unknown = [name for name in args.scenarios if name not in scenario_names()]
+        if unknown:
+            raise ValueError(f"--scenarios: unknown {unknown}; expected some of "
+                             f"{scenario_names()}")
+        for name in args.scenarios:  # a bad --start or setting fails before any run
+            window_start(WindowJob(RunJob(name, 0, estimator_overrides=overrides), args.start))
+    except ValueError as error:
+        parser.error(str(error))
+    jobs = [WindowJob(RunJob(name, seed, exact_start=exact, estimator_overrides=overrides,
+                             label="manipulation"), args.start)
+            for exact in STARTS for name in args.scenarios for seed in seeds]
+    runs = run_all(jobs, processes=args.jobs, desc="manipulation", work=replay_window)
+    tables = {STARTS[exact]: median_table([r for r in runs if r["exact_start"] == exact])
+              for exact in STARTS}
+    settings = "".join(f", estimator {field} = {value}" for field, value in overrides.items())
+    print(f"Medians over seeds {args.seeds}, the estimator started at "
+          f"{'the manipulation' if args.start is None else f'{args.start} s'} with the grasp "
+          f"made{settings}; no tracking keeps the initial estimate.")
+    print(format_table(tables))
+    for start, table in tables.items():
+        print(f"\nWhere the final error lies, started at {start} (per axis of the object "
+              f"frame O, medians of |error| and of the filter's 1σ):")
+        print(format_axes_table(table))
+    if args.json:
+        write_medians_and_runs(args.json, tables, runs)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,56 @@
+"""The paper's Exp. 3 protocol: a log replayed from the manipulation, the estimate started
+from the grasped object's pose at that instant."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from drake_inhand.benchmarks import manipulation as bench
+from drake_inhand.evaluate import RunJob, job_scenario
+from drake_inhand.logs.joint_log import JointLog
+from drake_inhand.simulation import vision_initial_estimate
+
+
+def _log(times):
+    n = len(times)
+    return JointLog(source="test log", t=np.asarray(times, float), joint_names=["a", "b"],
+                    q=np.arange(2 * n, dtype=float).reshape(n, 2), v=np.zeros((n, 2)),
+                    tau=np.zeros((n, 2)), X_PO_true=np.tile(np.eye(4), (n, 1, 1)))
+
+
+def test_the_window_starts_at_the_first_sample_at_or_after_its_start():
+    window = bench.log_from(_log([0.0, 0.1, 0.2, 0.3]), 0.1)
+    np.testing.assert_allclose(window.t, [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(window.q[0], [2.0, 3.0])
+    assert len(window.X_PO_true) == 3
+    with pytest.raises(ValueError, match="test log: fewer than 2 samples from 0.3 s on"):
+        bench.log_from(_log([0.0, 0.1, 0.2, 0.3]), 0.3)
+
+
+def test_the_default_start_is_the_manipulations_and_a_start_outside_the_run_is_refused():
+    assert bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0))) == 1.5
+    assert bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0), 2.0)) == 2.0
+    with pytest.raises(ValueError, match=r"inhand_rotation: --start must lie in \[0, 4.5\) s"):
+        bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0), 4.5))
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--start", "-1"])
+    assert exit_info.value.code == 2
+
+
+def test_the_estimate_starts_from_the_truth_at_the_window_not_at_the_runs_start():
+    # A window in the hold after the support has let go: the brush stands in the hand, so no
+    # tracking's final error is the initial estimate's own error at the window's start.
+    jobs = {exact: bench.WindowJob(RunJob("inhand_rotation", 0, duration=1.5,
+                                          exact_start=exact), 1.3) for exact in (False, True)}
+    runs = {exact: bench.replay_window(job) for exact, job in jobs.items()}
+    for run in runs.values():
+        assert run["start_s"] == pytest.approx(1.3)
+        assert run["estimator"]["rejected_samples"] == 0
+        assert run["estimator"]["contacts_added"] >= 3
+    assert runs[True]["estimator"]["no_tracking_position_error_mm"] < 1.0
+    scenario = job_scenario(jobs[False].run)
+    drawn = vision_initial_estimate(scenario, RigidTransform(), 0).translation()
+    assert runs[False]["estimator"]["no_tracking_position_error_mm"] == pytest.approx(
+        1e3 * np.linalg.norm(drawn), abs=1.0)
+    # From the true pose the first steps find the grasp's contacts and keep the pose.
+    assert runs[True]["estimator"]["final_position_error_mm"] < 3.0
