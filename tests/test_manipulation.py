@@ -32,6 +32,8 @@ def test_the_default_start_is_the_manipulations_and_a_start_outside_the_run_is_r
     assert bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0), 2.0)) == 2.0
     with pytest.raises(ValueError, match=r"inhand_rotation: --start must lie in \[0, 4.5\) s"):
         bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0), 4.5))
+    with pytest.raises(ValueError, match=r"--start must lie in \[0, 1.0\) s"):
+        bench.window_start(bench.WindowJob(RunJob("inhand_rotation", 0, duration=1.0)))
     with pytest.raises(SystemExit) as exit_info:
         bench.main(["--start", "-1"])
     assert exit_info.value.code == 2

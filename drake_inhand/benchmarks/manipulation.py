@@ -46,14 +46,15 @@ class WindowJob:
 
 
 def window_start(job: WindowJob) -> float:
-    """The time (s) the replay starts at, inside the scenario's duration."""
+    """The time (s) the replay starts at, inside the simulated run."""
     from drake_inhand.simulate import manipulation_start
 
     scenario = job_scenario(job.run)
     start = manipulation_start(scenario) if job.start is None else job.start
-    if not 0.0 <= start < scenario.duration:
-        raise ValueError(f"{job.run.scenario}: --start must lie in [0, {scenario.duration}) s, "
-                         f"the scenario's duration; got {start} s")
+    duration = scenario.duration if job.run.duration is None else job.run.duration
+    if not 0.0 <= start < duration:
+        raise ValueError(f"{job.run.scenario}: --start must lie in [0, {duration}) s, the "
+                         f"run's duration; got {start} s")
     return start
 
 
