@@ -56,3 +56,16 @@ def test_the_estimate_starts_from_the_truth_at_the_window_not_at_the_runs_start(
         1e3 * np.linalg.norm(drawn), abs=1.0)
     # From the true pose the first steps find the grasp's contacts and keep the pose.
     assert runs[True]["estimator"]["final_position_error_mm"] < 3.0
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--scenarios", "nosuch"], "unknown scenario 'nosuch'"),
+    (["--estimator", "period=7"], "inhand_rotation (manipulation): field 'estimator.period'"),
+    (["--estimator", "enabled=false"], "the replays always run the estimator"),
+    (["--seeds", "a-b"], "--seeds: expected non-negative seeds"),
+])
+def test_bad_arguments_are_refused_before_any_run(args, expected, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(args)
+    assert exit_info.value.code == 2
+    assert expected in capsys.readouterr().err

@@ -32,7 +32,6 @@ from drake_inhand.evaluate import (
     run_all,
     write_medians_and_runs,
 )
-from drake_inhand.scenario import scenario_names
 
 DEFAULT_SCENARIO = "inhand_rotation"
 
@@ -131,13 +130,12 @@ def main(argv=None) -> int:
     try:
         overrides = dict(parse_override(text) for text in args.estimator)
         seeds = parse_seeds(args.seeds)
-        unknown = [name for name in args.scenarios if name not in scenario_names()]
-        if unknown:
-            raise ValueError(f"--scenarios: unknown {unknown}; expected some of "
-                             f"{scenario_names()}")
+        if "enabled" in overrides:
+            raise ValueError("--estimator enabled: the replays always run the estimator")
         for name in args.scenarios:  # a bad --start or setting fails before any run
-            window_start(WindowJob(RunJob(name, 0, estimator_overrides=overrides), args.start))
-    except ValueError as error:
+            window_start(WindowJob(RunJob(name, 0, estimator_overrides=overrides,
+                                          label="manipulation"), args.start))
+    except ValueError as error:  # ScenarioError too
         parser.error(str(error))
     jobs = [WindowJob(RunJob(name, seed, exact_start=exact, estimator_overrides=overrides,
                              label="manipulation"), args.start)
