@@ -69,3 +69,54 @@ def test_bad_arguments_are_refused_before_any_run(args, expected, capsys):
         bench.main(args)
     assert exit_info.value.code == 2
     assert expected in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def held_brush():
+    """The in-hand rotation's log up to 1.3 s, the brush held, and the estimator's model."""
+    import dataclasses as dc
+
+    from drake_inhand.logs.joint_log import from_native
+    from drake_inhand.model_plant import EstimatorModel
+    from drake_inhand.simulate import run_simulation
+
+    scenario = job_scenario(RunJob("inhand_rotation", 0))
+    simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
+    log = from_native(run_simulation("inhand_rotation", simulated, duration=1.3,
+                                     progress=False).log, "held brush")
+    return log, EstimatorModel(scenario)
+
+
+def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_brush):
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.se3 import exp_so3
+
+    log, model = held_brush
+    a, b = len(log.t) - 51, len(log.t) - 1  # one 50 ms step
+    step = log.rows(np.isin(np.arange(len(log.t)), [a, b]))
+    step.t = np.array([0.0, 0.05])
+    columns = [log.joint_names.index(name) for name in model.joint_names]
+    # The object moved exactly as the motion model says it does with these contacts.
+    model.set_configuration(step.q[0][columns], RigidTransform(step.X_PO_true[0]))
+    touching = {model.link_names.index(name)
+                for name, on in zip(log.contact_link_names, step.in_contact[0]) if on}
+    found = [d for d in model.link_object_distances(bench.CONTACT_DISTANCE)
+             if d.link in touching]
+    assert len(found) >= 3
+    step.q[1] = step.q[0] + 0.05 * np.sign(np.arange(len(step.q[0])) % 3 - 1)
+    points, J = model.finger_points([d.link for d in found], np.array([d.p_LCf for d in found]))
+    v, w = gm.object_twist(step.X_PO_true[0][:3, 3], points, J,
+                           (step.q[1] - step.q[0])[columns], 0.0)
+    moved = step.X_PO_true[0].copy()
+    moved[:3, :3] = exp_so3(w) @ moved[:3, :3]
+    moved[:3, 3] += v
+    step.X_PO_true[1] = moved
+    exact = bench.true_contact_motion(model, step, 0.0, 0.05, 0.0)
+    assert exact["moving_steps"] == 1
+    assert exact["rotation_error_share"] < 1e-9 and exact["translation_error_share"] < 1e-9
+    # Damping takes part of the rotation away: an error the share sees.
+    damped = bench.true_contact_motion(model, step, 0.0, 0.05, 0.04)
+    assert damped["rotation_error_share"] > 0.05
+    # An object that stands still has no moving step to judge.
+    step.X_PO_true[1] = step.X_PO_true[0]
+    assert bench.true_contact_motion(model, step, 0.0, 0.05, 0.0)["moving_steps"] == 0

@@ -21,6 +21,8 @@ import argparse
 import dataclasses as dc
 from pathlib import Path
 
+import numpy as np
+
 from drake_inhand.estimator_config import parse_override
 from drake_inhand.evaluate import (
     PAPER,
@@ -34,6 +36,12 @@ from drake_inhand.evaluate import (
 )
 
 DEFAULT_SCENARIO = "inhand_rotation"
+# A link the simulator has in contact is looked for this close to the object (m): its
+# point and normal come from the model's query at the true pose.
+CONTACT_DISTANCE = 0.005
+# A step counts as moving when the object turns by this much (rad) or its origin moves by
+# this much (m) in it.
+MOVING = np.array([np.radians(0.5), 0.0005])
 
 
 @dc.dataclass(frozen=True)
@@ -67,6 +75,48 @@ def log_from(log, start: float):
     return window
 
 
+def true_contact_motion(model, log, start: float, period: float,
+                        rotation_damping_length: float) -> dict:
+    """The motion model (6) fed the simulator's own contacts over the window: per estimator
+    period in which the object moves (``MOVING``), the object twist (Gᵀ)⁺ J Δq from the
+    links in contact at the step's start (their points at the true pose) against the true
+    motion. Returns the summed size of the per-step errors as shares of the summed true
+    motion, in rotation and in translation of O's origin (what the model explains even with
+    the contacts right), and the number of moving steps."""
+    from pydrake.math import RigidTransform
+
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.se3 import log_so3
+
+    columns = [log.joint_names.index(name) for name in model.joint_names]
+    links = [model.link_names.index(name) for name in log.contact_link_names]
+    samples = np.flatnonzero(log.t >= start - 1e-9)
+    stride = max(1, int(round(period / float(np.median(np.diff(log.t))))))
+    errors, motions, steps = np.zeros(2), np.zeros(2), 0
+    for a, b in zip(samples[:-stride:stride], samples[stride::stride], strict=True):
+        X_a, X_b = log.X_PO_true[a], log.X_PO_true[b]
+        touching = [link for link, on in zip(links, log.in_contact[a], strict=True) if on]
+        model.set_configuration(log.q[a][columns], RigidTransform(X_a))
+        found = [d for d in model.link_object_distances(CONTACT_DISTANCE) if d.link in touching]
+        if not found:
+            continue
+        points, J = model.finger_points([d.link for d in found],
+                                        np.array([d.p_LCf for d in found]))
+        v, w = gm.object_twist(X_a[:3, 3], points, J, log.q[b][columns] - log.q[a][columns],
+                               rotation_damping_length)
+        w_true = log_so3(X_b[:3, :3] @ X_a[:3, :3].T)
+        v_true = X_b[:3, 3] - X_a[:3, 3]
+        motion = np.array([np.linalg.norm(w_true), np.linalg.norm(v_true)])
+        if np.all(motion < MOVING):
+            continue  # the object stands: any squeeze of the fingers would count as error
+        errors += [np.linalg.norm(w - w_true), np.linalg.norm(v - v_true)]
+        motions += motion
+        steps += 1
+    share = errors / np.maximum(motions, 1e-12)
+    return {"rotation_error_share": float(share[0]), "translation_error_share": float(share[1]),
+            "moving_steps": steps}
+
+
 def replay_window(job: WindowJob) -> dict:
     """Simulates the job's seed without the estimator, replays its log from the window's
     start, and returns the replay's summary."""
@@ -90,15 +140,20 @@ def replay_window(job: WindowJob) -> dict:
     X_PO_init = vision_initial_estimate(scenario, RigidTransform(window.X_PO_true[0]),
                                         job.run.seed)
     window = dc.replace(window, X_PO_init=X_PO_init.GetAsMatrix4())
-    prepared = prepare_log(window, EstimatorModel(scenario).joint_names)
+    model = EstimatorModel(scenario)
+    prepared = prepare_log(window, model.joint_names)
     result = run_replay(job.run.scenario, scenario, prepared, progress=False)
-    return result.summary() | {"seed": job.run.seed, "start_s": float(window.t[0]),
-                               "exact_start": job.run.exact_start,
-                               "estimator_overrides": dict(job.run.estimator_overrides)}
+    config = scenario.estimator
+    motion = {f"true_contact_motion_damping_{label}": true_contact_motion(
+                  model, log, start, config.period, length)
+              for label, length in (("none", 0.0), ("scenario", config.rotation_damping_length))}
+    return result.summary() | motion | {
+        "seed": job.run.seed, "start_s": float(window.t[0]), "exact_start": job.run.exact_start,
+        "estimator_overrides": dict(job.run.estimator_overrides)}
 
 
 def format_table(tables: dict) -> str:
-    """Per scenario and start: no tracking, EKF, the paper's Exp. 3, F1 and 3σ coverage."""
+    """Per scenario and start: no tracking, EKF, the paper's Exp. 3 and contact F1."""
     lines = ["| scenario | estimate starts at | no tracking | EKF | paper (EKF) | contact F1 |",
              "|---|---|---|---|---|---|"]
     for start, table in tables.items():
@@ -112,6 +167,35 @@ def format_table(tables: dict) -> str:
 
 
 STARTS = {False: "the vision estimate", True: "the true pose"}
+MOTION_KEYS = {"none": "true_contact_motion_damping_none",
+               "scenario": "true_contact_motion_damping_scenario"}
+
+
+def motion_medians(runs: list[dict]) -> dict:
+    """Per scenario: medians over its seeds of the motion model's error shares with the
+    simulator's contacts (``true_contact_motion``), without and with the rotation damping."""
+    table = {}
+    for name in dict.fromkeys(run["scenario"] for run in runs):
+        mine = [run for run in runs if run["scenario"] == name and not run["exact_start"]]
+        table[name] = {label: {share: float(np.median([run[key][share] for run in mine]))
+                               for share in ("rotation_error_share", "translation_error_share",
+                                             "moving_steps")}
+                       for label, key in MOTION_KEYS.items()}
+    return table
+
+
+def format_motion_table(table: dict, damping: dict) -> str:
+    """Per scenario: the moving steps, and the motion model's error shares there without
+    rotation damping (and with the scenario's ``damping`` length, m)."""
+    lines = ["| scenario | moving steps | rotation error / rotation "
+             "| translation error / translation |", "|---|---|---|---|"]
+    for name, row in table.items():
+        cells = [f"{100 * row['none'][share]:.0f} % ({100 * row['scenario'][share]:.0f} % "
+                 f"with {100 * damping[name]:.0f} cm of damping)"
+                 for share in ("rotation_error_share", "translation_error_share")]
+        lines.append(f"| {name} | {row['none']['moving_steps']:.0f} | " + " | ".join(cells)
+                     + " |")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -152,8 +236,16 @@ def main(argv=None) -> int:
         print(f"\nWhere the final error lies, started at {start} (per axis of the object "
               f"frame O, medians of |error| and of the filter's 1σ):")
         print(format_axes_table(table))
+    motion = motion_medians(runs)
+    damping = {name: job_scenario(RunJob(name, 0, estimator_overrides=overrides))
+               .estimator.rotation_damping_length for name in motion}
+    print(f"\nThe motion model (6) fed the simulator's own contacts over the same window, in "
+          f"the estimator periods in which the object moves (by {np.degrees(MOVING[0]):.1f}° or "
+          f"{1e3 * MOVING[1]:.1f} mm): the summed per-step error as a share of the summed true "
+          f"motion (medians over the seeds):")
+    print(format_motion_table(motion, damping))
     if args.json:
-        write_medians_and_runs(args.json, tables, runs)
+        write_medians_and_runs(args.json, tables | {"true_contact_motion": motion}, runs)
     return 0
 
 
