@@ -99,7 +99,8 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     # The object moved exactly as the motion model says it does with these contacts.
     model.set_configuration(step.q[0][columns], RigidTransform(step.X_PO_true[0]))
     touching = {model.link_names.index(name)
-                for name, on in zip(log.contact_link_names, step.in_contact[0]) if on}
+                for name, on in zip(log.contact_link_names, step.in_contact[0], strict=True)
+                if on}
     found = [d for d in model.link_object_distances(bench.CONTACT_DISTANCE)
              if d.link in touching]
     assert len(found) >= 3
@@ -111,12 +112,12 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     moved[:3, :3] = exp_so3(w) @ moved[:3, :3]
     moved[:3, 3] += v
     step.X_PO_true[1] = moved
-    exact = bench.true_contact_motion(model, step, 0.0, 0.05, 0.0)
+    exact = bench.true_contact_motion(model, step, 0.05, 0.0)
     assert exact["moving_steps"] == 1
     assert exact["rotation_error_share"] < 1e-9 and exact["translation_error_share"] < 1e-9
     # Damping takes part of the rotation away: an error the share sees.
-    damped = bench.true_contact_motion(model, step, 0.0, 0.05, 0.04)
+    damped = bench.true_contact_motion(model, step, 0.05, 0.04)
     assert damped["rotation_error_share"] > 0.05
     # An object that stands still has no moving step to judge.
     step.X_PO_true[1] = step.X_PO_true[0]
-    assert bench.true_contact_motion(model, step, 0.0, 0.05, 0.0)["moving_steps"] == 0
+    assert bench.true_contact_motion(model, step, 0.05, 0.0)["moving_steps"] == 0

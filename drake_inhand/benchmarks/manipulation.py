@@ -13,6 +13,9 @@ from the start of the manipulation (the waypoint before the first ``manipulate``
 error, σ as the scenario states), and from the true pose. The estimator finds its contacts
 at its first steps. No tracking keeps the initial estimate, so its error from the true pose
 is how far the object moves in the window.
+
+It also feeds the motion model (6) the simulator's own contacts over the window and prints
+how much of the object's motion it misses in the steps in which the object moves.
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ from drake_inhand.evaluate import (
 )
 
 DEFAULT_SCENARIO = "inhand_rotation"
+STARTS = {False: "the vision estimate", True: "the true pose"}
+# The runs' keys of the motion model's check, without and with the scenario's damping.
+MOTION_KEYS = {"none": "true_contact_motion_damping_none",
+               "scenario": "true_contact_motion_damping_scenario"}
 # A link the simulator has in contact is looked for this close to the object (m): its
 # point and normal come from the model's query at the true pose.
 CONTACT_DISTANCE = 0.005
@@ -75,14 +82,13 @@ def log_from(log, start: float):
     return window
 
 
-def true_contact_motion(model, log, start: float, period: float,
-                        rotation_damping_length: float) -> dict:
-    """The motion model (6) fed the simulator's own contacts over the window: per estimator
-    period in which the object moves (``MOVING``), the object twist (Gᵀ)⁺ J Δq from the
-    links in contact at the step's start (their points at the true pose) against the true
-    motion. Returns the summed size of the per-step errors as shares of the summed true
-    motion, in rotation and in translation of O's origin (what the model explains even with
-    the contacts right), and the number of moving steps."""
+def true_contact_motion(model, log, period: float, rotation_damping_length: float) -> dict:
+    """The motion model (6) fed the simulator's own contacts over ``log`` (a JointLog with
+    truth): per estimator period in which the object moves (``MOVING``), the object twist
+    (Gᵀ)⁺ J Δq from the links in contact at the step's start (their points at the true
+    pose) against the true motion. Returns the summed size of the per-step errors as shares
+    of the summed true motion, in rotation and in translation of O's origin (what the model
+    explains even with the contacts right), and the number of moving steps."""
     from pydrake.math import RigidTransform
 
     from drake_inhand import grasp_models as gm
@@ -90,8 +96,8 @@ def true_contact_motion(model, log, start: float, period: float,
 
     columns = [log.joint_names.index(name) for name in model.joint_names]
     links = [model.link_names.index(name) for name in log.contact_link_names]
-    samples = np.flatnonzero(log.t >= start - 1e-9)
     stride = max(1, int(round(period / float(np.median(np.diff(log.t))))))
+    samples = np.arange(len(log.t))
     errors, motions, steps = np.zeros(2), np.zeros(2), 0
     for a, b in zip(samples[:-stride:stride], samples[stride::stride], strict=True):
         X_a, X_b = log.X_PO_true[a], log.X_PO_true[b]
@@ -144,9 +150,11 @@ def replay_window(job: WindowJob) -> dict:
     prepared = prepare_log(window, model.joint_names)
     result = run_replay(job.run.scenario, scenario, prepared, progress=False)
     config = scenario.estimator
-    motion = {f"true_contact_motion_damping_{label}": true_contact_motion(
-                  model, log, start, config.period, length)
-              for label, length in (("none", 0.0), ("scenario", config.rotation_damping_length))}
+    # The same simulation for both starts: measured once, with the vision start.
+    motion = {} if job.run.exact_start else {
+        key: true_contact_motion(model, window, config.period, length)
+        for key, length in zip(MOTION_KEYS.values(), (0.0, config.rotation_damping_length),
+                               strict=True)}
     return result.summary() | motion | {
         "seed": job.run.seed, "start_s": float(window.t[0]), "exact_start": job.run.exact_start,
         "estimator_overrides": dict(job.run.estimator_overrides)}
@@ -166,9 +174,6 @@ def format_table(tables: dict) -> str:
     return "\n".join(lines)
 
 
-STARTS = {False: "the vision estimate", True: "the true pose"}
-MOTION_KEYS = {"none": "true_contact_motion_damping_none",
-               "scenario": "true_contact_motion_damping_scenario"}
 
 
 def motion_medians(runs: list[dict]) -> dict:
