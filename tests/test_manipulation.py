@@ -121,3 +121,6 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     # An object that stands still has no moving step to judge.
     step.X_PO_true[1] = step.X_PO_true[0]
     assert bench.true_contact_motion(model, step, 0.05, 0.0)["moving_steps"] == 0
+    # Nothing before a window that starts the run.
+    assert bench.true_contact_motion(model, step.rows(np.array([True, False])), 0.05,
+                                     0.0)["moving_steps"] == 0

@@ -14,8 +14,9 @@ error, σ as the scenario states), and from the true pose. The estimator finds i
 at its first steps. No tracking keeps the initial estimate, so its error from the true pose
 is how far the object moves in the window.
 
-It also feeds the motion model (6) the simulator's own contacts over the window and prints
-how much of the object's motion it misses in the steps in which the object moves.
+It also feeds the motion model (6) the simulator's own contacts, before the window (the
+grasp's closing) and in it, and prints how much of the object's motion it misses in the
+steps in which the object moves.
 """
 
 from __future__ import annotations
@@ -40,9 +41,10 @@ from drake_inhand.evaluate import (
 
 DEFAULT_SCENARIO = "inhand_rotation"
 STARTS = {False: "the vision estimate", True: "the true pose"}
-# The runs' keys of the motion model's check, without and with the scenario's damping.
-MOTION_KEYS = {"none": "true_contact_motion_damping_none",
-               "scenario": "true_contact_motion_damping_scenario"}
+# The parts of a run the motion model is checked on, and the rotation damping it is run with.
+MOTION_PARTS = {"before": "before the window", "window": "the window"}
+DAMPINGS = ("none", "scenario")
+SHARES = ("rotation_error_share", "translation_error_share", "moving_steps")
 # A link the simulator has in contact is looked for this close to the object (m): its
 # point and normal come from the model's query at the true pose.
 CONTACT_DISTANCE = 0.005
@@ -94,6 +96,8 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
     from drake_inhand import grasp_models as gm
     from drake_inhand.se3 import log_so3
 
+    if log.num_samples < 2:  # nothing before a window that starts the run
+        return {"rotation_error_share": 0.0, "translation_error_share": 0.0, "moving_steps": 0}
     columns = [log.joint_names.index(name) for name in model.joint_names]
     links = [model.link_names.index(name) for name in log.contact_link_names]
     stride = max(1, int(round(period / float(np.median(np.diff(log.t))))))
@@ -150,11 +154,13 @@ def replay_window(job: WindowJob) -> dict:
     prepared = prepare_log(window, model.joint_names)
     result = run_replay(job.run.scenario, scenario, prepared, progress=False)
     config = scenario.estimator
+    lengths = dict(zip(DAMPINGS, (0.0, config.rotation_damping_length), strict=True))
+    parts = {"before": log.rows(log.t <= window.t[0]), "window": window}
     # The same simulation for both starts: measured once, with the vision start.
-    motion = {} if job.run.exact_start else {
-        key: true_contact_motion(model, window, config.period, length)
-        for key, length in zip(MOTION_KEYS.values(), (0.0, config.rotation_damping_length),
-                               strict=True)}
+    motion = {} if job.run.exact_start else {"true_contact_motion": {
+        part: {damping: true_contact_motion(model, part_log, config.period, length)
+               for damping, length in lengths.items()}
+        for part, part_log in parts.items()}}
     return result.summary() | motion | {
         "seed": job.run.seed, "start_s": float(window.t[0]), "exact_start": job.run.exact_start,
         "estimator_overrides": dict(job.run.estimator_overrides)}
@@ -182,24 +188,26 @@ def motion_medians(runs: list[dict]) -> dict:
     table = {}
     for name in dict.fromkeys(run["scenario"] for run in runs):
         mine = [run for run in runs if run["scenario"] == name and not run["exact_start"]]
-        table[name] = {label: {share: float(np.median([run[key][share] for run in mine]))
-                               for share in ("rotation_error_share", "translation_error_share",
-                                             "moving_steps")}
-                       for label, key in MOTION_KEYS.items()}
+        table[name] = {part: {damping: {share: float(np.median(
+            [run["true_contact_motion"][part][damping][share] for run in mine]))
+            for share in SHARES} for damping in DAMPINGS} for part in MOTION_PARTS}
     return table
 
 
 def format_motion_table(table: dict, damping: dict) -> str:
-    """Per scenario: the moving steps, and the motion model's error shares there without
-    rotation damping (and with the scenario's ``damping`` length, m)."""
-    lines = ["| scenario | moving steps | rotation error / rotation "
-             "| translation error / translation |", "|---|---|---|---|"]
-    for name, row in table.items():
-        cells = [f"{100 * row['none'][share]:.0f} % ({100 * row['scenario'][share]:.0f} % "
-                 f"with {100 * damping[name]:.0f} cm of damping)"
-                 for share in ("rotation_error_share", "translation_error_share")]
-        lines.append(f"| {name} | {row['none']['moving_steps']:.0f} | " + " | ".join(cells)
-                     + " |")
+    """Per scenario and part of the run with moving steps: their number, and the motion
+    model's error shares there without rotation damping (and with the scenario's
+    ``damping`` length, m)."""
+    lines = ["| scenario | part | moving steps | rotation error / rotation "
+             "| translation error / translation |", "|---|---|---|---|---|"]
+    for name, parts in table.items():
+        for part, row in parts.items():
+            if row["none"]["moving_steps"] == 0:
+                continue
+            cells = [f"{100 * row['none'][share]:.0f} % ({100 * row['scenario'][share]:.0f} % "
+                     f"with {100 * damping[name]:.0f} cm of damping)" for share in SHARES[:2]]
+            lines.append(f"| {name} | {MOTION_PARTS[part]} | {row['none']['moving_steps']:.0f} "
+                         "| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -244,10 +252,10 @@ def main(argv=None) -> int:
     motion = motion_medians(runs)
     damping = {name: job_scenario(RunJob(name, 0, estimator_overrides=overrides))
                .estimator.rotation_damping_length for name in motion}
-    print(f"\nThe motion model (6) fed the simulator's own contacts over the same window, in "
-          f"the estimator periods in which the object moves (by {np.degrees(MOVING[0]):.1f}° or "
-          f"{1e3 * MOVING[1]:.1f} mm): the summed per-step error as a share of the summed true "
-          f"motion (medians over the seeds):")
+    print(f"\nThe motion model (6) fed the simulator's own contacts, before the window (the "
+          f"grasp's closing) and in it, in the estimator periods in which the object moves "
+          f"(by {np.degrees(MOVING[0]):.1f}° or {1e3 * MOVING[1]:.1f} mm): the summed per-step "
+          f"error as a share of the summed true motion (medians over the seeds):")
     print(format_motion_table(motion, damping))
     if args.json:
         write_medians_and_runs(args.json, tables | {"true_contact_motion": motion}, runs)
