@@ -42,15 +42,14 @@ def test_the_default_start_is_the_manipulations_and_a_start_outside_the_run_is_r
 def test_the_estimate_starts_from_the_truth_at_the_window_not_at_the_runs_start():
     # A window in the hold after the support has let go: the brush stands in the hand, so no
     # tracking's final error is the initial estimate's own error at the window's start.
-    jobs = {exact: bench.WindowJob(RunJob("inhand_rotation", 0, duration=1.5,
-                                          exact_start=exact), 1.3) for exact in (False, True)}
-    runs = {exact: bench.replay_window(job) for exact, job in jobs.items()}
+    job = bench.WindowJob(RunJob("inhand_rotation", 0, duration=1.5), 1.3)
+    runs = {run["exact_start"]: run for run in bench.replay_window(job)}
     for run in runs.values():
         assert run["start_s"] == pytest.approx(1.3)
         assert run["estimator"]["rejected_samples"] == 0
         assert run["estimator"]["contacts_added"] >= 3
     assert runs[True]["estimator"]["no_tracking_position_error_mm"] < 1.0
-    scenario = job_scenario(jobs[False].run)
+    scenario = job_scenario(job.run)
     drawn = vision_initial_estimate(scenario, RigidTransform(), 0).translation()
     assert runs[False]["estimator"]["no_tracking_position_error_mm"] == pytest.approx(
         1e3 * np.linalg.norm(drawn), abs=1.0)

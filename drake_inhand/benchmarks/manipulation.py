@@ -127,9 +127,10 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
             "moving_steps": steps}
 
 
-def replay_window(job: WindowJob) -> dict:
-    """Simulates the job's seed without the estimator, replays its log from the window's
-    start, and returns the replay's summary."""
+def replay_window(job: WindowJob) -> list[dict]:
+    """Simulates the job's seed once without the estimator and replays its log from the
+    window's start twice, from each of ``STARTS``; returns the two replays' summaries, each
+    with the motion model's check of that simulation."""
     from pydrake.math import RigidTransform
 
     from drake_inhand.logs.joint_log import from_native
@@ -145,25 +146,27 @@ def replay_window(job: WindowJob) -> dict:
                                      duration=job.run.duration, progress=False).log,
                       f"{job.run.scenario} seed {job.run.seed}")
     window = log_from(log, start)
-    # The vision estimate of the grasped object: the truth then, with the seed's error
-    # (none with exact_start, which job_scenario has set).
-    X_PO_init = vision_initial_estimate(scenario, RigidTransform(window.X_PO_true[0]),
-                                        job.run.seed)
-    window = dc.replace(window, X_PO_init=X_PO_init.GetAsMatrix4())
     model = EstimatorModel(scenario)
-    prepared = prepare_log(window, model.joint_names)
-    result = run_replay(job.run.scenario, scenario, prepared, progress=False)
     config = scenario.estimator
     lengths = dict(zip(DAMPINGS, (0.0, config.rotation_damping_length), strict=True))
     parts = {"before": log.rows(log.t <= window.t[0]), "window": window}
-    # The same simulation for both starts: measured once, with the vision start.
-    motion = {} if job.run.exact_start else {"true_contact_motion": {
-        part: {damping: true_contact_motion(model, part_log, config.period, length)
-               for damping, length in lengths.items()}
-        for part, part_log in parts.items()}}
-    return result.summary() | motion | {
-        "seed": job.run.seed, "start_s": float(window.t[0]), "exact_start": job.run.exact_start,
-        "estimator_overrides": dict(job.run.estimator_overrides)}
+    motion = {part: {damping: true_contact_motion(model, part_log, config.period, length)
+                     for damping, length in lengths.items()}
+              for part, part_log in parts.items()}
+    runs = []
+    for exact in STARTS:
+        # The vision estimate of the grasped object: the truth then, with the seed's error
+        # (none from the true pose, which job_scenario sets with exact_start).
+        started = job_scenario(dc.replace(job.run, exact_start=exact))
+        X_PO_init = vision_initial_estimate(started, RigidTransform(window.X_PO_true[0]),
+                                            job.run.seed)
+        prepared = prepare_log(dc.replace(window, X_PO_init=X_PO_init.GetAsMatrix4()),
+                               model.joint_names)
+        result = run_replay(job.run.scenario, started, prepared, progress=False)
+        runs.append(result.summary() | {
+            "true_contact_motion": motion, "seed": job.run.seed, "start_s": float(window.t[0]),
+            "exact_start": exact, "estimator_overrides": dict(job.run.estimator_overrides)})
+    return runs
 
 
 def format_table(tables: dict) -> str:
@@ -180,11 +183,10 @@ def format_table(tables: dict) -> str:
     return "\n".join(lines)
 
 
-
-
 def motion_medians(runs: list[dict]) -> dict:
     """Per scenario: medians over its seeds of the motion model's error shares with the
-    simulator's contacts (``true_contact_motion``), without and with the rotation damping."""
+    simulator's contacts (``true_contact_motion``), without and with the rotation damping
+    (one run per seed: both starts share their simulation)."""
     table = {}
     for name in dict.fromkeys(run["scenario"] for run in runs):
         mine = [run for run in runs if run["scenario"] == name and not run["exact_start"]]
@@ -234,10 +236,10 @@ def main(argv=None) -> int:
                                           label="manipulation"), args.start))
     except ValueError as error:  # ScenarioError too
         parser.error(str(error))
-    jobs = [WindowJob(RunJob(name, seed, exact_start=exact, estimator_overrides=overrides,
-                             label="manipulation"), args.start)
-            for exact in STARTS for name in args.scenarios for seed in seeds]
-    runs = run_all(jobs, processes=args.jobs, desc="manipulation", work=replay_window)
+    jobs = [WindowJob(RunJob(name, seed, estimator_overrides=overrides, label="manipulation"),
+                      args.start) for name in args.scenarios for seed in seeds]
+    runs = [run for pair in run_all(jobs, processes=args.jobs, desc="manipulation",
+                                    work=replay_window) for run in pair]
     tables = {STARTS[exact]: median_table([r for r in runs if r["exact_start"] == exact])
               for exact in STARTS}
     settings = "".join(f", estimator {field} = {value}" for field, value in overrides.items())
