@@ -123,3 +123,21 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     # Nothing before a window that starts the run.
     assert bench.true_contact_motion(model, step.rows(np.array([True, False])), 0.05,
                                      0.0)["moving_steps"] == 0
+
+
+def test_contact_switches_count_every_change_and_medians_count_an_absent_link_as_off():
+    import dataclasses as dc
+
+    on = np.array([[1, 0, 0], [1, 1, 0], [1, 0, 0], [1, 1, 0], [1, 1, 0]], dtype=bool)
+    log = dc.replace(_log([0.0, 0.1, 0.2, 0.3, 0.4]), contact_link_names=["a", "b", "c"],
+                     in_contact=on)
+    seen = bench.true_contact_switches(log)
+    assert seen == {"a": {"in_contact_share": 1.0, "switches": 0},
+                    "b": {"in_contact_share": pytest.approx(0.6), "switches": 3}}
+    # Seed 1 never has b in contact; seed 2 has it as above: its medians are halfway.
+    runs = [{"scenario": "s", "exact_start": False, "true_contacts": {"a": seen["a"]}},
+            {"scenario": "s", "exact_start": False, "true_contacts": seen},
+            {"scenario": "s", "exact_start": True, "true_contacts": {}}]
+    table = bench.contact_medians(runs)
+    assert table["s"]["b"] == {"in_contact_share": pytest.approx(0.3), "switches": 1.5}
+    assert "| s | b | 30.0 % | 2 |" in bench.format_contact_table(table)

@@ -16,7 +16,9 @@ is how far the object moves in the window.
 
 It also feeds the motion model (6) the simulator's own contacts, before the window (the
 grasp's closing) and in it, and prints how much of the object's motion it misses in the
-steps in which the object moves.
+steps in which the object moves. And it prints which links touch the object in the window,
+and how often each one comes and goes: in the paper's Exp. 3 the same links stayed in
+contact throughout.
 """
 
 from __future__ import annotations
@@ -127,6 +129,15 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
             "moving_steps": steps}
 
 
+def true_contact_switches(log) -> dict:
+    """Per link that the simulator has in contact at some sample of ``log``: the share of
+    the samples in contact, and how often it switches between on and off."""
+    on = np.asarray(log.in_contact, dtype=bool)
+    switches = np.count_nonzero(np.diff(on.astype(np.int8), axis=0), axis=0)
+    return {name: {"in_contact_share": float(on[:, i].mean()), "switches": int(switches[i])}
+            for i, name in enumerate(log.contact_link_names) if on[:, i].any()}
+
+
 def replay_window(job: WindowJob) -> list[dict]:
     """Simulates the job's seed once without the estimator and replays its log from the
     window's start twice, from each of ``STARTS``; returns the two replays' summaries, each
@@ -164,7 +175,8 @@ def replay_window(job: WindowJob) -> list[dict]:
                                model.joint_names)
         result = run_replay(job.run.scenario, started, prepared, progress=False)
         runs.append(result.summary() | {
-            "true_contact_motion": motion, "seed": job.run.seed, "start_s": float(window.t[0]),
+            "true_contact_motion": motion, "true_contacts": true_contact_switches(window),
+            "seed": job.run.seed, "start_s": float(window.t[0]),
             "exact_start": exact, "estimator_overrides": dict(job.run.estimator_overrides)})
     return runs
 
@@ -210,6 +222,31 @@ def format_motion_table(table: dict, damping: dict) -> str:
                      f"with {100 * damping[name]:.0f} cm of damping)" for share in SHARES[:2]]
             lines.append(f"| {name} | {MOTION_PARTS[part]} | {row['none']['moving_steps']:.0f} "
                          "| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def contact_medians(runs: list[dict]) -> dict:
+    """Per scenario and link: medians over the seeds of ``true_contact_switches`` in the
+    window (a link absent from a seed's window counts as never in contact there)."""
+    table = {}
+    for name in dict.fromkeys(run["scenario"] for run in runs):
+        mine = [run["true_contacts"] for run in runs
+                if run["scenario"] == name and not run["exact_start"]]
+        links = dict.fromkeys(link for seen in mine for link in seen)
+        absent = {"in_contact_share": 0.0, "switches": 0}
+        table[name] = {link: {key: float(np.median([seen.get(link, absent)[key]
+                                                    for seen in mine])) for key in absent}
+                       for link in links}
+    return table
+
+
+def format_contact_table(table: dict) -> str:
+    lines = ["| scenario | link | in contact (share of the window) | switches between on and off |",
+             "|---|---|---|---|"]
+    for name, links in table.items():
+        for link, row in links.items():
+            lines.append(f"| {name} | {link} | {100 * row['in_contact_share']:.1f} % | "
+                         f"{row['switches']:.0f} |")
     return "\n".join(lines)
 
 
@@ -259,8 +296,14 @@ def main(argv=None) -> int:
           f"(by {np.degrees(MOVING[0]):.1f}° or {1e3 * MOVING[1]:.1f} mm): the summed per-step "
           f"error as a share of the summed true motion (medians over the seeds):")
     print(format_motion_table(motion, damping))
+    contacts = contact_medians(runs)
+    print("\nThe simulator's contacts in the window: each link that touches the object in it "
+          "(a contact force over 1 µN), the share of the window's samples in contact and its "
+          "switches between on and off (medians over the seeds):")
+    print(format_contact_table(contacts))
     if args.json:
-        write_medians_and_runs(args.json, tables | {"true_contact_motion": motion}, runs)
+        write_medians_and_runs(args.json, tables | {"true_contact_motion": motion,
+                                                    "true_contacts": contacts}, runs)
     return 0
 
 
