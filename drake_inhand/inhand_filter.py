@@ -154,6 +154,25 @@ def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorCon
                        P=np.array(P_pose, dtype=float), Q_c=Q_c)
 
 
+def fused_joint_displacement(q_a, q_b, v_a, v_b, dt: float, sigma_q: float,
+                             sigma_v: float) -> np.ndarray:
+    """The joints' motion from sample a to sample b, dt (s) apart: Δq and the trapezoid of v,
+    weighted by their noise (σ_q rad, σ_v rad/s; zero: that signal is exact).
+
+    Δq carries 2σ_q² of noise whatever the step, ∫v dt only (σ_v Δt)²: at 1 kHz Δq alone
+    would make the unobservable directions of the pose a random walk.
+    """
+    weight_q = 1.0 / (2.0 * sigma_q**2) if sigma_q > 0 else np.inf
+    weight_v = 1.0 / (sigma_v * dt) ** 2 if sigma_v * dt > 0 else np.inf
+    dq = q_b - q_a
+    dq_v = 0.5 * (v_a + v_b) * dt
+    if np.isinf(weight_q):
+        return dq
+    if np.isinf(weight_v):
+        return dq_v
+    return (weight_q * dq + weight_v * dq_v) / (weight_q + weight_v)
+
+
 class InHandFilter:
     """The estimator's step function over a FilterState (mutated in place by ``step``)."""
 
@@ -305,20 +324,9 @@ class InHandFilter:
         return contacts
 
     def joint_displacement(self, state: FilterState, q, v, dt: float) -> np.ndarray:
-        """The joints' motion over the step: Δq and the trapezoid of v, weighted by their noise.
-
-        Δq carries 2σ_q² of noise whatever the step, ∫v dt only (σ_v Δt)²: at 1 kHz Δq alone
-        would make the unobservable directions of the pose a random walk.
-        """
-        weight_q = 1.0 / (2.0 * self.sigma_q**2) if self.sigma_q > 0 else np.inf
-        weight_v = 1.0 / (self.sigma_v * dt) ** 2 if self.sigma_v * dt > 0 else np.inf
-        dq = q - state.q_prev
-        dq_v = 0.5 * (v + state.v_prev) * dt
-        if np.isinf(weight_q):
-            return dq
-        if np.isinf(weight_v):
-            return dq_v
-        return (weight_q * dq + weight_v * dq_v) / (weight_q + weight_v)
+        """The joints' motion over the step (``fused_joint_displacement``)."""
+        return fused_joint_displacement(state.q_prev, q, state.v_prev, v, dt, self.sigma_q,
+                                        self.sigma_v)
 
     def predict(self, state: FilterState, q: np.ndarray, v: np.ndarray, dt: float) -> None:
         if state.contacts and state.q_prev is not None:

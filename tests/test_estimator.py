@@ -9,7 +9,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_inhand import contact_detection as cd
 from drake_inhand.estimator import InHandPoseEstimator
-from drake_inhand.inhand_filter import InHandFilter, initial_state
+from drake_inhand.inhand_filter import InHandFilter, fused_joint_displacement, initial_state
 from drake_inhand.model_plant import EstimatorModel
 from drake_inhand.scenario import Waypoint, load_scenario
 from drake_inhand.simulate import run_simulation
@@ -468,3 +468,15 @@ def test_the_contacts_surface_at_a_pose_is_recomputed_when_the_pose_changes():
         np.testing.assert_allclose(c_o[0], direct()[1], atol=1e-15)
     # The same pose gives the very arrays again (nothing recomputed).
     assert surface_at_pose(state, contacts)[0] is normals
+
+
+def test_the_joints_motion_weighs_the_position_difference_and_the_velocities_by_their_noise():
+    q_a, q_b = np.array([0.0, 1.0]), np.array([0.1, 1.2])
+    v_a, v_b = np.array([1.0, 0.0]), np.array([3.0, 2.0])
+    dq, trapezoid = q_b - q_a, 0.5 * (v_a + v_b) * 0.05  # [0.1, 0.2] and [0.1, 0.05]
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.0, 0.02), dq)
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.0),
+                               trapezoid)
+    # Variances 2σ_q² = 8e-6 and (σ_v Δt)² = 1e-6: the trapezoid gets 8/9 of the weight.
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.02),
+                               (dq + 8.0 * trapezoid) / 9.0)

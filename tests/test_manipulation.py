@@ -62,6 +62,7 @@ def test_the_estimate_starts_from_the_truth_at_the_window_not_at_the_runs_start(
     (["--estimator", "period=7"], "inhand_rotation (manipulation): field 'estimator.period'"),
     (["--estimator", "enabled=false"], "the replays always run the estimator"),
     (["--seeds", "a-b"], "--seeds: expected non-negative seeds"),
+    (["--contact-model", "soft"], "--contact-model: invalid choice: 'soft'"),
 ])
 def test_bad_arguments_are_refused_before_any_run(args, expected, capsys):
     with pytest.raises(SystemExit) as exit_info:
@@ -117,6 +118,14 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     # Damping takes part of the rotation away: an error the share sees.
     damped = bench.true_contact_motion(model, step, 0.05, 0.04)
     assert damped["rotation_error_share"] > 0.05
+    # The readings as the estimator fuses them: velocities that say the joints stood still
+    # outweigh the positions, and the motion is missed; velocities that agree change nothing.
+    noisy = bench.true_contact_motion(model, step, 0.05, 0.0, 0.002, 0.02)
+    assert noisy["rotation_error_share"] > 0.5
+    step.v[:] = (step.q[1] - step.q[0]) / 0.05
+    agreed = bench.true_contact_motion(model, step, 0.05, 0.0, 0.002, 0.02)
+    assert agreed["rotation_error_share"] < 1e-9
+    assert agreed["rotation_path"] == pytest.approx(np.linalg.norm(w))
     # An object that stands still has no moving step to judge.
     step.X_PO_true[1] = step.X_PO_true[0]
     assert bench.true_contact_motion(model, step, 0.05, 0.0)["moving_steps"] == 0
@@ -141,3 +150,12 @@ def test_contact_switches_count_every_change_and_medians_count_an_absent_link_as
     table = bench.contact_medians(runs)
     assert table["s"]["b"] == {"in_contact_share": pytest.approx(0.3), "switches": 1.5}
     assert "| s | b | 30.0 % | 2 |" in bench.format_contact_table(table)
+
+
+def test_the_noise_free_motion_check_is_the_same_for_every_seed():
+    # Its simulation has a perfect sensor: the seed, which draws only the sensor noise and the
+    # vision error, changes nothing. With the noise on, the readings would differ by seed.
+    checks = [bench.exact_motion(bench.WindowJob(RunJob("inhand_rotation", seed, duration=1.0),
+                                                 0.8)) for seed in (0, 3)]
+    assert checks[0] == checks[1]
+    assert checks[0]["motion"]["before"]["none"]["moving_steps"] > 0

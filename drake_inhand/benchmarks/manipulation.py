@@ -16,9 +16,11 @@ is how far the object moves in the window.
 
 It also feeds the motion model (6) the simulator's own contacts, before the window (the
 grasp's closing) and in it, and prints how much of the object's motion it misses in the
-steps in which the object moves. And it prints which links touch the object in the window,
-and how often each one comes and goes: in the paper's Exp. 3 the same links stayed in
-contact throughout.
+steps in which the object moves: with the joints' motion exact (the scenario simulated once
+more with a noise-free sensor) and as the estimator fuses the seed's readings. And it prints
+which links touch the object in the window, and how often each one comes and goes: in the
+paper's Exp. 3 the same links stayed in contact throughout. ``--contact-model`` simulates
+with another contact model, as in ``drake-inhand evaluate``.
 """
 
 from __future__ import annotations
@@ -38,15 +40,18 @@ from drake_inhand.evaluate import (
     median_table,
     parse_seeds,
     run_all,
+    simulated_with,
     write_medians_and_runs,
 )
+from drake_inhand.scenario import CONTACT_MODELS
 
 DEFAULT_SCENARIO = "inhand_rotation"
 STARTS = {False: "the vision estimate", True: "the true pose"}
 # The parts of a run the motion model is checked on, and the rotation damping it is run with.
 MOTION_PARTS = {"before": "before the window", "window": "the window"}
 DAMPINGS = ("none", "scenario")
-SHARES = ("rotation_error_share", "translation_error_share", "moving_steps")
+SHARES = ("rotation_error_share", "translation_error_share", "moving_steps", "rotation_path",
+          "translation_path")
 # A link the simulator has in contact is looked for this close to the object (m): its
 # point and normal come from the model's query at the true pose.
 CONTACT_DISTANCE = 0.005
@@ -86,20 +91,25 @@ def log_from(log, start: float):
     return window
 
 
-def true_contact_motion(model, log, period: float, rotation_damping_length: float) -> dict:
+def true_contact_motion(model, log, period: float, rotation_damping_length: float,
+                        sigma_q: float = 0.0, sigma_v: float = 0.0) -> dict:
     """The motion model (6) fed the simulator's own contacts over ``log`` (a JointLog with
     truth): per estimator period in which the object moves (``MOVING``), the object twist
     (Gᵀ)⁺ J Δq from the links in contact at the step's start (their points at the true
-    pose) against the true motion. Returns the summed size of the per-step errors as shares
-    of the summed true motion, in rotation and in translation of O's origin (what the model
-    explains even with the contacts right), and the number of moving steps."""
+    pose) against the true motion. The joints' motion Δq is the logged readings' as the
+    estimator fuses them (``fused_joint_displacement`` with the sensor's σ_q and σ_v; with
+    zeros, the difference of the readings). Returns the summed size of the per-step errors as
+    shares of the summed true motion, in rotation and in translation of O's origin (what the
+    model explains even with the contacts right), the number of moving steps, and that summed
+    true motion (the path: rad, m)."""
     from pydrake.math import RigidTransform
 
     from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import fused_joint_displacement
     from drake_inhand.se3 import log_so3
 
     if log.num_samples < 2:  # nothing before a window that starts the run
-        return {"rotation_error_share": 0.0, "translation_error_share": 0.0, "moving_steps": 0}
+        return dict.fromkeys(SHARES, 0.0)
     columns = [log.joint_names.index(name) for name in model.joint_names]
     links = [model.link_names.index(name) for name in log.contact_link_names]
     stride = max(1, int(round(period / float(np.median(np.diff(log.t))))))
@@ -114,8 +124,10 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
             continue
         points, J = model.finger_points([d.link for d in found],
                                         np.array([d.p_LCf for d in found]))
-        v, w = gm.object_twist(X_a[:3, 3], points, J, log.q[b][columns] - log.q[a][columns],
-                               rotation_damping_length)
+        displacement = fused_joint_displacement(
+            log.q[a][columns], log.q[b][columns], log.v[a][columns], log.v[b][columns],
+            log.t[b] - log.t[a], sigma_q, sigma_v)
+        v, w = gm.object_twist(X_a[:3, 3], points, J, displacement, rotation_damping_length)
         w_true = log_so3(X_b[:3, :3] @ X_a[:3, :3].T)
         v_true = X_b[:3, 3] - X_a[:3, 3]
         motion = np.array([np.linalg.norm(w_true), np.linalg.norm(v_true)])
@@ -126,7 +138,8 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
         steps += 1
     share = errors / np.maximum(motions, 1e-12)
     return {"rotation_error_share": float(share[0]), "translation_error_share": float(share[1]),
-            "moving_steps": steps}
+            "moving_steps": steps, "rotation_path": float(motions[0]),
+            "translation_path": float(motions[1])}
 
 
 def true_contact_switches(log) -> dict:
@@ -136,6 +149,44 @@ def true_contact_switches(log) -> dict:
     switches = np.count_nonzero(np.diff(on.astype(np.int8), axis=0), axis=0)
     return {name: {"in_contact_share": float(on[:, i].mean()), "switches": int(switches[i])}
             for i, name in enumerate(log.contact_link_names) if on[:, i].any()}
+
+
+def motion_check(model, log, start: float, scenario, exact: bool = False) -> dict:
+    """``true_contact_motion`` before ``start`` (s) and from it, without and with the
+    scenario's rotation damping; the joints' motion as the estimator fuses the scenario
+    sensor's readings, or, with ``exact``, a noise-free log's readings as they are."""
+    config, sensor = scenario.estimator, scenario.sensor
+    sigmas = (0.0, 0.0) if exact else (sensor.sigma_q, sensor.sigma_v)
+    lengths = dict(zip(DAMPINGS, (0.0, config.rotation_damping_length), strict=True))
+    window = log_from(log, start)
+    parts = {"before": log.rows(log.t <= window.t[0]), "window": window}
+    return {part: {damping: true_contact_motion(model, part_log, config.period, length,
+                                                *sigmas)
+                   for damping, length in lengths.items()}
+            for part, part_log in parts.items()}
+
+
+def exact_motion(job: WindowJob) -> dict:
+    """The motion model's check on the job's scenario simulated with a noise-free sensor at
+    the same rate: what (6) misses with the contacts and the joints' motion right. The
+    simulated motion does not depend on the seed (it draws the sensor noise and the vision
+    error only), so one run per scenario serves every seed."""
+    from drake_inhand.logs.joint_log import from_native
+    from drake_inhand.model_plant import EstimatorModel
+    from drake_inhand.sensors import JointSensorConfig
+    from drake_inhand.simulate import run_simulation
+
+    scenario = job_scenario(job.run)
+    perfect = JointSensorConfig(rate_hz=scenario.sensor.rate_hz, sigma_q=0.0, sigma_v=0.0,
+                                sigma_tau=0.0, torque_kind=scenario.sensor.torque_kind)
+    simulated = dc.replace(scenario, sensor=perfect,
+                           estimator=dc.replace(scenario.estimator, enabled=False))
+    log = from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
+                                     duration=job.run.duration, progress=False).log,
+                      f"{job.run.scenario}, noise-free sensor")
+    return {"scenario": job.run.scenario,
+            "motion": motion_check(EstimatorModel(scenario), log, window_start(job), scenario,
+                                   exact=True)}
 
 
 def replay_window(job: WindowJob) -> list[dict]:
@@ -158,12 +209,7 @@ def replay_window(job: WindowJob) -> list[dict]:
                       f"{job.run.scenario} seed {job.run.seed}")
     window = log_from(log, start)
     model = EstimatorModel(scenario)
-    config = scenario.estimator
-    lengths = dict(zip(DAMPINGS, (0.0, config.rotation_damping_length), strict=True))
-    parts = {"before": log.rows(log.t <= window.t[0]), "window": window}
-    motion = {part: {damping: true_contact_motion(model, part_log, config.period, length)
-                     for damping, length in lengths.items()}
-              for part, part_log in parts.items()}
+    motion = motion_check(model, log, start, scenario)
     runs = []
     for exact in STARTS:
         # The vision estimate of the grasped object: the truth then, with the seed's error
@@ -208,20 +254,26 @@ def motion_medians(runs: list[dict]) -> dict:
     return table
 
 
-def format_motion_table(table: dict, damping: dict) -> str:
+def format_motion_table(measured: dict, exact: dict, damping: dict) -> str:
     """Per scenario and part of the run with moving steps: their number, and the motion
-    model's error shares there without rotation damping (and with the scenario's
-    ``damping`` length, m)."""
-    lines = ["| scenario | part | moving steps | rotation error / rotation "
-             "| translation error / translation |", "|---|---|---|---|---|"]
-    for name, parts in table.items():
+    model's error shares there with the joints' motion exact (``exact``: a noise-free
+    sensor) and as the estimator fuses the sensor's readings (``measured``), without rotation
+    damping (and with the scenario's ``damping`` length, m)."""
+    lines = ["| scenario | part | moving steps (path) | rotation error / rotation: exact joints "
+             "| measured joints | translation error / translation: exact joints "
+             "| measured joints |", "|---|---|---|---|---|---|---|"]
+    for name, parts in exact.items():
         for part, row in parts.items():
             if row["none"]["moving_steps"] == 0:
                 continue
-            cells = [f"{100 * row['none'][share]:.0f} % ({100 * row['scenario'][share]:.0f} % "
-                     f"with {100 * damping[name]:.0f} cm of damping)" for share in SHARES[:2]]
-            lines.append(f"| {name} | {MOTION_PARTS[part]} | {row['none']['moving_steps']:.0f} "
-                         "| " + " | ".join(cells) + " |")
+            cells = [f"{100 * table[name][part]['none'][share]:.0f} % "
+                     f"({100 * table[name][part]['scenario'][share]:.0f} % with "
+                     f"{100 * damping[name]:.0f} cm)"
+                     for share in SHARES[:2] for table in (exact, measured)]
+            true = row["none"]
+            path = (f"{true['moving_steps']:.0f} ({np.degrees(true['rotation_path']):.0f}°, "
+                    f"{1e3 * true['translation_path']:.0f} mm)")
+            lines.append(f"| {name} | {MOTION_PARTS[part]} | {path} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -262,6 +314,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write runs and medians")
     parser.add_argument("--estimator", action="append", default=[], metavar="FIELD=VALUE",
                         help="set an estimator setting (SI), e.g. q_contact_position=0")
+    parser.add_argument("--contact-model", choices=CONTACT_MODELS, default="",
+                        help="the simulator's contact model in place of each scenario's")
     args = parser.parse_args(argv)
     try:
         overrides = dict(parse_override(text) for text in args.estimator)
@@ -270,11 +324,13 @@ def main(argv=None) -> int:
             raise ValueError("--estimator enabled: the replays always run the estimator")
         for name in args.scenarios:  # a bad --start or setting fails before any run
             window_start(WindowJob(RunJob(name, 0, estimator_overrides=overrides,
-                                          label="manipulation"), args.start))
+                                          label="manipulation",
+                                          contact_model=args.contact_model), args.start))
     except ValueError as error:  # ScenarioError too
         parser.error(str(error))
-    jobs = [WindowJob(RunJob(name, seed, estimator_overrides=overrides, label="manipulation"),
-                      args.start) for name in args.scenarios for seed in seeds]
+    jobs = [WindowJob(RunJob(name, seed, estimator_overrides=overrides, label="manipulation",
+                             contact_model=args.contact_model), args.start)
+            for name in args.scenarios for seed in seeds]
     runs = [run for pair in run_all(jobs, processes=args.jobs, desc="manipulation",
                                     work=replay_window) for run in pair]
     tables = {STARTS[exact]: median_table([r for r in runs if r["exact_start"] == exact])
@@ -282,28 +338,36 @@ def main(argv=None) -> int:
     settings = "".join(f", estimator {field} = {value}" for field, value in overrides.items())
     print(f"Medians over seeds {args.seeds}, the estimator started at "
           f"{'the manipulation' if args.start is None else f'{args.start} s'} with the grasp "
-          f"made{settings}; no tracking keeps the initial estimate.")
+          f"made{simulated_with(args.contact_model)}{settings}; no tracking keeps the initial "
+          f"estimate.")
     print(format_table(tables))
     for start, table in tables.items():
         print(f"\nWhere the final error lies, started at {start} (per axis of the object "
               f"frame O, medians of |error| and of the filter's 1σ):")
         print(format_axes_table(table))
     motion = motion_medians(runs)
+    exact = {result["scenario"]: result["motion"] for result in run_all(
+        [dc.replace(job, run=dc.replace(job.run, label="noise-free"))
+         for job in jobs if job.run.seed == seeds[0]],
+        processes=args.jobs, desc="noise-free", work=exact_motion)}
     damping = {name: job_scenario(RunJob(name, 0, estimator_overrides=overrides))
                .estimator.rotation_damping_length for name in motion}
     print(f"\nThe motion model (6) fed the simulator's own contacts, before the window (the "
           f"grasp's closing) and in it, in the estimator periods in which the object moves "
           f"(by {np.degrees(MOVING[0]):.1f}° or {1e3 * MOVING[1]:.1f} mm): the summed per-step "
-          f"error as a share of the summed true motion (medians over the seeds):")
-    print(format_motion_table(motion, damping))
+          f"error as a share of the summed true motion, with the joints' motion exact (a "
+          f"noise-free sensor) and as the estimator fuses the readings (medians over the "
+          f"seeds):")
+    print(format_motion_table(motion, exact, damping))
     contacts = contact_medians(runs)
     print("\nThe simulator's contacts in the window: each link that touches the object in it "
           "(a contact force over 1 µN), the share of the window's samples in contact and its "
           "switches between on and off (medians over the seeds):")
     print(format_contact_table(contacts))
     if args.json:
-        write_medians_and_runs(args.json, tables | {"true_contact_motion": motion,
-                                                    "true_contacts": contacts}, runs)
+        write_medians_and_runs(args.json, tables | {
+            "true_contact_motion": {"measured_joints": motion, "exact_joints": exact},
+            "true_contacts": contacts}, runs)
     return 0
 
 
