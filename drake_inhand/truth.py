@@ -8,9 +8,12 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import LeafSystem
 
+# A link touches the object when its contact carries more than this (N).
+MIN_CONTACT_FORCE = 1e-6
+
 
 def contact_links(contact_results: ContactResults, object_body_index, link_indices,
-                  geometry_bodies: dict, min_force: float = 1e-6) -> np.ndarray:
+                  geometry_bodies: dict, min_force: float = MIN_CONTACT_FORCE) -> np.ndarray:
     """(L,) bool: which of the hand links ``link_indices`` push on the object.
 
     A link counts when a point pair or a hydroelastic contact surface between it and the

@@ -122,6 +122,9 @@ def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_b
     # outweigh the positions, and the motion is missed; velocities that agree change nothing.
     noisy = bench.true_contact_motion(model, step, 0.05, 0.0, 0.002, 0.02)
     assert noisy["rotation_error_share"] > 0.5
+    # Precise positions and poor velocities: the positions' motion wins.
+    positions = bench.true_contact_motion(model, step, 0.05, 0.0, 1e-6, 1.0)
+    assert positions["rotation_error_share"] < 1e-3
     step.v[:] = (step.q[1] - step.q[0]) / 0.05
     agreed = bench.true_contact_motion(model, step, 0.05, 0.0, 0.002, 0.02)
     assert agreed["rotation_error_share"] < 1e-9
@@ -152,10 +155,16 @@ def test_contact_switches_count_every_change_and_medians_count_an_absent_link_as
     assert "| s | b | 30.0 % | 2 |" in bench.format_contact_table(table)
 
 
-def test_the_noise_free_motion_check_is_the_same_for_every_seed():
-    # Its simulation has a perfect sensor: the seed, which draws only the sensor noise and the
-    # vision error, changes nothing. With the noise on, the readings would differ by seed.
-    checks = [bench.exact_motion(bench.WindowJob(RunJob("inhand_rotation", seed, duration=1.0),
-                                                 0.8)) for seed in (0, 3)]
+def test_the_exact_motion_check_reads_an_ideal_sensor_and_is_the_same_for_every_seed():
+    def job(seed):
+        return bench.WindowJob(RunJob("inhand_rotation", seed, duration=1.0), 0.8)
+
+    log = bench.ideal_sensor_log(job(0))
+    # The plant steps q by v·dt (1 ms): readings without noise keep that to rounding, where
+    # the scenario's 2 mrad of noise would not.
+    np.testing.assert_allclose(np.diff(log.q, axis=0), log.v[1:] * np.diff(log.t)[:, None],
+                               atol=1e-9)
+    # The seed draws only the sensor noise and the vision error: with neither, no change.
+    checks = [bench.exact_motion(job(seed)) for seed in (0, 3)]
     assert checks[0] == checks[1]
     assert checks[0]["motion"]["before"]["none"]["moving_steps"] > 0

@@ -16,8 +16,9 @@ is how far the object moves in the window.
 
 It also feeds the motion model (6) the simulator's own contacts, before the window (the
 grasp's closing) and in it, and prints how much of the object's motion it misses in the
-steps in which the object moves: with the joints' motion exact (the scenario simulated once
-more with a noise-free sensor) and as the estimator fuses the seed's readings. And it prints
+steps in which the object moves: with the joints exact (the scenario simulated once more,
+read by an ideal sensor) and with the seed's readings, their motion as the estimator fuses
+them. And it prints
 which links touch the object in the window, and how often each one comes and goes: in the
 paper's Exp. 3 the same links stayed in contact throughout. ``--contact-model`` simulates
 with another contact model, as in ``drake-inhand evaluate``.
@@ -44,14 +45,15 @@ from drake_inhand.evaluate import (
     write_medians_and_runs,
 )
 from drake_inhand.scenario import CONTACT_MODELS
+from drake_inhand.truth import MIN_CONTACT_FORCE
 
 DEFAULT_SCENARIO = "inhand_rotation"
 STARTS = {False: "the vision estimate", True: "the true pose"}
 # The parts of a run the motion model is checked on, and the rotation damping it is run with.
 MOTION_PARTS = {"before": "before the window", "window": "the window"}
 DAMPINGS = ("none", "scenario")
-SHARES = ("rotation_error_share", "translation_error_share", "moving_steps", "rotation_path",
-          "translation_path")
+SHARES = ("rotation_error_share", "translation_error_share")
+MOTION_KEYS = (*SHARES, "moving_steps", "rotation_path", "translation_path")
 # A link the simulator has in contact is looked for this close to the object (m): its
 # point and normal come from the model's query at the true pose.
 CONTACT_DISTANCE = 0.005
@@ -109,7 +111,10 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
     from drake_inhand.se3 import log_so3
 
     if log.num_samples < 2:  # nothing before a window that starts the run
-        return dict.fromkeys(SHARES, 0.0)
+        return {"rotation_error_share": 0.0, "translation_error_share": 0.0, "moving_steps": 0,
+                "rotation_path": 0.0, "translation_path": 0.0}
+    if log.v is None:
+        raise ValueError(f"{log.source}: the motion check needs joint velocities")
     columns = [log.joint_names.index(name) for name in model.joint_names]
     links = [model.link_names.index(name) for name in log.contact_link_names]
     stride = max(1, int(round(period / float(np.median(np.diff(log.t))))))
@@ -151,12 +156,12 @@ def true_contact_switches(log) -> dict:
             for i, name in enumerate(log.contact_link_names) if on[:, i].any()}
 
 
-def motion_check(model, log, start: float, scenario, exact: bool = False) -> dict:
+def motion_check(model, log, start: float, scenario, ideal: bool = False) -> dict:
     """``true_contact_motion`` before ``start`` (s) and from it, without and with the
     scenario's rotation damping; the joints' motion as the estimator fuses the scenario
-    sensor's readings, or, with ``exact``, a noise-free log's readings as they are."""
+    sensor's readings, or, with ``ideal``, an ideal sensor's readings as they are."""
     config, sensor = scenario.estimator, scenario.sensor
-    sigmas = (0.0, 0.0) if exact else (sensor.sigma_q, sensor.sigma_v)
+    sigmas = (0.0, 0.0) if ideal else (sensor.sigma_q, sensor.sigma_v)
     lengths = dict(zip(DAMPINGS, (0.0, config.rotation_damping_length), strict=True))
     window = log_from(log, start)
     parts = {"before": log.rows(log.t <= window.t[0]), "window": window}
@@ -166,27 +171,33 @@ def motion_check(model, log, start: float, scenario, exact: bool = False) -> dic
             for part, part_log in parts.items()}
 
 
-def exact_motion(job: WindowJob) -> dict:
-    """The motion model's check on the job's scenario simulated with a noise-free sensor at
-    the same rate: what (6) misses with the contacts and the joints' motion right. The
-    simulated motion does not depend on the seed (it draws the sensor noise and the vision
-    error only), so one run per scenario serves every seed."""
+def ideal_sensor_log(job: WindowJob):
+    """The job's scenario simulated without the estimator and read by an ideal sensor at the
+    scenario's rate (no noise, bias, quantisation or faults): a JointLog with truth."""
     from drake_inhand.logs.joint_log import from_native
-    from drake_inhand.model_plant import EstimatorModel
     from drake_inhand.sensors import JointSensorConfig
     from drake_inhand.simulate import run_simulation
 
     scenario = job_scenario(job.run)
-    perfect = JointSensorConfig(rate_hz=scenario.sensor.rate_hz, sigma_q=0.0, sigma_v=0.0,
-                                sigma_tau=0.0, torque_kind=scenario.sensor.torque_kind)
-    simulated = dc.replace(scenario, sensor=perfect,
+    ideal = JointSensorConfig(rate_hz=scenario.sensor.rate_hz, sigma_q=0.0, sigma_v=0.0,
+                              sigma_tau=0.0, torque_kind=scenario.sensor.torque_kind)
+    simulated = dc.replace(scenario, sensor=ideal,
                            estimator=dc.replace(scenario.estimator, enabled=False))
-    log = from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
-                                     duration=job.run.duration, progress=False).log,
-                      f"{job.run.scenario}, noise-free sensor")
+    return from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
+                                      duration=job.run.duration, progress=False).log,
+                       f"{job.run.scenario}, ideal sensor")
+
+
+def exact_motion(job: WindowJob) -> dict:
+    """The motion model's check on ``ideal_sensor_log``: what (6) misses with the contacts
+    and the joints right. The simulated motion does not depend on the seed (it draws the
+    sensor noise and the vision error only), so one run per scenario serves every seed."""
+    from drake_inhand.model_plant import EstimatorModel
+
+    scenario = job_scenario(job.run)
     return {"scenario": job.run.scenario,
-            "motion": motion_check(EstimatorModel(scenario), log, window_start(job), scenario,
-                                   exact=True)}
+            "motion": motion_check(EstimatorModel(scenario), ideal_sensor_log(job),
+                                   window_start(job), scenario, ideal=True)}
 
 
 def replay_window(job: WindowJob) -> list[dict]:
@@ -250,29 +261,30 @@ def motion_medians(runs: list[dict]) -> dict:
         mine = [run for run in runs if run["scenario"] == name and not run["exact_start"]]
         table[name] = {part: {damping: {share: float(np.median(
             [run["true_contact_motion"][part][damping][share] for run in mine]))
-            for share in SHARES} for damping in DAMPINGS} for part in MOTION_PARTS}
+            for share in MOTION_KEYS} for damping in DAMPINGS} for part in MOTION_PARTS}
     return table
 
 
-def format_motion_table(measured: dict, exact: dict, damping: dict) -> str:
+def format_motion_table(measured: dict, ideal: dict, damping: dict) -> str:
     """Per scenario and part of the run with moving steps: their number, and the motion
-    model's error shares there with the joints' motion exact (``exact``: a noise-free
-    sensor) and as the estimator fuses the sensor's readings (``measured``), without rotation
-    damping (and with the scenario's ``damping`` length, m)."""
+    model's error shares there with the joints exact (``ideal``: an ideal sensor) and with
+    the seed's readings (``measured``), without rotation damping (and with the scenario's
+    ``damping`` length, m). The steps and the path are the ideal sensor's run's."""
     lines = ["| scenario | part | moving steps (path) | rotation error / rotation: exact joints "
              "| measured joints | translation error / translation: exact joints "
              "| measured joints |", "|---|---|---|---|---|---|---|"]
-    for name, parts in exact.items():
+    for name, parts in ideal.items():
         for part, row in parts.items():
             if row["none"]["moving_steps"] == 0:
                 continue
             cells = [f"{100 * table[name][part]['none'][share]:.0f} % "
                      f"({100 * table[name][part]['scenario'][share]:.0f} % with "
                      f"{100 * damping[name]:.0f} cm)"
-                     for share in SHARES[:2] for table in (exact, measured)]
-            true = row["none"]
-            path = (f"{true['moving_steps']:.0f} ({np.degrees(true['rotation_path']):.0f}°, "
-                    f"{1e3 * true['translation_path']:.0f} mm)")
+                     for share in SHARES for table in (ideal, measured)]
+            undamped = row["none"]
+            path = (f"{undamped['moving_steps']:.0f} "
+                    f"({np.degrees(undamped['rotation_path']):.0f}°, "
+                    f"{1e3 * undamped['translation_path']:.0f} mm)")
             lines.append(f"| {name} | {MOTION_PARTS[part]} | {path} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -293,6 +305,7 @@ def contact_medians(runs: list[dict]) -> dict:
 
 
 def format_contact_table(table: dict) -> str:
+    """Per scenario and link: the window's share in contact and switches (``contact_medians``)."""
     lines = ["| scenario | link | in contact (share of the window) | switches between on and off |",
              "|---|---|---|---|"]
     for name, links in table.items():
@@ -346,27 +359,27 @@ def main(argv=None) -> int:
               f"frame O, medians of |error| and of the filter's 1σ):")
         print(format_axes_table(table))
     motion = motion_medians(runs)
-    exact = {result["scenario"]: result["motion"] for result in run_all(
-        [dc.replace(job, run=dc.replace(job.run, label="noise-free"))
+    ideal = {result["scenario"]: result["motion"] for result in run_all(
+        [dc.replace(job, run=dc.replace(job.run, label="ideal sensor"))
          for job in jobs if job.run.seed == seeds[0]],
-        processes=args.jobs, desc="noise-free", work=exact_motion)}
+        processes=args.jobs, desc="ideal sensor", work=exact_motion)}
     damping = {name: job_scenario(RunJob(name, 0, estimator_overrides=overrides))
                .estimator.rotation_damping_length for name in motion}
     print(f"\nThe motion model (6) fed the simulator's own contacts, before the window (the "
           f"grasp's closing) and in it, in the estimator periods in which the object moves "
           f"(by {np.degrees(MOVING[0]):.1f}° or {1e3 * MOVING[1]:.1f} mm): the summed per-step "
-          f"error as a share of the summed true motion, with the joints' motion exact (a "
-          f"noise-free sensor) and as the estimator fuses the readings (medians over the "
-          f"seeds):")
-    print(format_motion_table(motion, exact, damping))
+          f"error as a share of the summed true motion, with the joints exact (an ideal "
+          f"sensor) and with the seed's readings, their motion as the estimator fuses them "
+          f"(medians over the seeds):")
+    print(format_motion_table(motion, ideal, damping))
     contacts = contact_medians(runs)
-    print("\nThe simulator's contacts in the window: each link that touches the object in it "
-          "(a contact force over 1 µN), the share of the window's samples in contact and its "
-          "switches between on and off (medians over the seeds):")
+    print(f"\nThe simulator's contacts in the window: each link that touches the object in it "
+          f"(a contact force over {1e6 * MIN_CONTACT_FORCE:.0f} µN), the share of the window's "
+          f"samples in contact and its switches between on and off (medians over the seeds):")
     print(format_contact_table(contacts))
     if args.json:
         write_medians_and_runs(args.json, tables | {
-            "true_contact_motion": {"measured_joints": motion, "exact_joints": exact},
+            "true_contact_motion": {"measured_joints": motion, "exact_joints": ideal},
             "true_contacts": contacts}, runs)
     return 0
 
