@@ -252,17 +252,20 @@ def format_table(tables: dict) -> str:
     return "\n".join(lines)
 
 
+def runs_per_seed(runs: list[dict]) -> dict:
+    """Per scenario, one run per seed: both starts share their simulation, so the checks of
+    the simulation are read from the runs from the vision estimate."""
+    return {name: [run for run in runs if run["scenario"] == name and not run["exact_start"]]
+            for name in dict.fromkeys(run["scenario"] for run in runs)}
+
+
 def motion_medians(runs: list[dict]) -> dict:
     """Per scenario: medians over its seeds of the motion model's error shares with the
-    simulator's contacts (``true_contact_motion``), without and with the rotation damping
-    (one run per seed: both starts share their simulation)."""
-    table = {}
-    for name in dict.fromkeys(run["scenario"] for run in runs):
-        mine = [run for run in runs if run["scenario"] == name and not run["exact_start"]]
-        table[name] = {part: {damping: {share: float(np.median(
-            [run["true_contact_motion"][part][damping][share] for run in mine]))
-            for share in MOTION_KEYS} for damping in DAMPINGS} for part in MOTION_PARTS}
-    return table
+    simulator's contacts (``true_contact_motion``), without and with the rotation damping."""
+    return {name: {part: {damping: {share: float(np.median(
+        [run["true_contact_motion"][part][damping][share] for run in mine]))
+        for share in MOTION_KEYS} for damping in DAMPINGS} for part in MOTION_PARTS}
+        for name, mine in runs_per_seed(runs).items()}
 
 
 def format_motion_table(measured: dict, ideal: dict, damping: dict) -> str:
@@ -292,14 +295,13 @@ def format_motion_table(measured: dict, ideal: dict, damping: dict) -> str:
 def contact_medians(runs: list[dict]) -> dict:
     """Per scenario and link: medians over the seeds of ``true_contact_switches`` in the
     window (a link absent from a seed's window counts as never in contact there)."""
+    absent = {"in_contact_share": 0.0, "switches": 0}
     table = {}
-    for name in dict.fromkeys(run["scenario"] for run in runs):
-        mine = [run["true_contacts"] for run in runs
-                if run["scenario"] == name and not run["exact_start"]]
-        links = dict.fromkeys(link for seen in mine for link in seen)
-        absent = {"in_contact_share": 0.0, "switches": 0}
-        table[name] = {link: {key: float(np.median([seen.get(link, absent)[key]
-                                                    for seen in mine])) for key in absent}
+    for name, mine in runs_per_seed(runs).items():
+        seen = [run["true_contacts"] for run in mine]
+        links = dict.fromkeys(link for contacts in seen for link in contacts)
+        table[name] = {link: {key: float(np.median([contacts.get(link, absent)[key]
+                                                    for contacts in seen])) for key in absent}
                        for link in links}
     return table
 
