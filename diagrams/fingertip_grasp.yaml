@@ -64,7 +64,6 @@ estimator:
   # The contacts stick where they touch (the motion model (6) assumes so): a contact's
   # place on the object has no process noise and moves only when the measurements say so,
   # or by re-anchoring when the finger slips. Anchors that slide (the default: a power
-  # grasp's links roll around the object as they wrap, and the in-hand rotation rolls the
-  # brush between the fingertips) leave this brush free to drift along its flat faces
-  # (README, "Contacts that stick").
+  # grasp's links roll around the object as they wrap) leave this brush free to drift along
+  # its flat faces (README, "Contacts that stick").
   q_contact_position: 0.0
