@@ -1,7 +1,7 @@
 """Tests of the simulated diagram and the ``simulate`` command: every scenario runs, the log
 pairs each measurement with the plant state of its instant, runs are reproducible, the log
-survives the command line, bad inputs are refused, and the torque kinds obey the quasi-static
-relation of DESIGN.md section 5."""
+survives the command line, bad inputs are refused, the torque kinds obey the quasi-static
+relation of DESIGN.md section 5, and the in-hand rotation keeps its four contacts as it turns."""
 
 import copy
 import json
@@ -367,3 +367,29 @@ def test_a_hydroelastic_simulator_makes_contact_surfaces_and_the_truth_counts_th
     touching = sim.truth.GetOutputPort("in_contact").Eval(
         sim.truth.GetMyContextFromRoot(context))
     assert sorted(np.array(sim.link_names)[touching > 0.5]) == pressing
+
+
+def test_the_in_hand_rotation_keeps_the_same_four_links_in_contact_while_it_turns():
+    """The paper's Exp. 3 turns the brush with "the same finger links" in contact at all
+    times; so does the scenario (README, "The paper's protocol for the in-hand rotation"):
+    from the manipulation's start, the index, middle and ring tips and the thumb's distal
+    link touch the brush, and it turns back and forth by tens of degrees."""
+    from drake_inhand.metrics import true_motion
+    from drake_inhand.simulate import manipulation_start
+
+    name, scenario = load_scenario("inhand_rotation")
+    scenario = copy.deepcopy(scenario)
+    scenario.estimator.enabled = False
+    log = simulate(name, scenario, scenario.duration).log
+    window = log.t >= manipulation_start(scenario)
+    touching = dict(zip(log.contact_link_names, log.in_contact[window].mean(axis=0),
+                        strict=True))
+    for link in ("link_3.0_tip", "link_7.0_tip", "link_15.0"):
+        assert touching[link] == 1.0, link
+    assert touching["link_11.0_tip"] > 0.99
+    assert touching["link_15.0_tip"] < 0.05  # the thumb's tip, bent back, barely grazes
+    others = [link for link, share in touching.items() if share > 0.0 and link not in (
+        "link_3.0_tip", "link_7.0_tip", "link_11.0_tip", "link_15.0", "link_15.0_tip")]
+    assert others == []
+    assert true_motion(log.t, log.X_PO_true, manipulation_start(scenario))[
+        "rotation_range_deg"] > 40.0

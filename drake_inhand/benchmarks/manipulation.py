@@ -6,8 +6,8 @@ manipulation.
 In Pfanne & Chalon's Exp. 3 the brush was already held when the estimate began: the vision
 system gave the initial pose of the grasped brush, and the fingers turned it back and forth.
 ``drake-inhand evaluate`` starts every run before the hand closes, so the in-hand rotation
-is also judged on the grasp's closing, in which the brush rolls by about 30° about its
-handle. Here each seed is simulated once without the estimator, and its log is replayed
+is also judged on the grasp's closing, in which the brush settles into the fingers. Here
+each seed is simulated once without the estimator, and its log is replayed
 from the start of the manipulation (the waypoint before the first ``manipulate`` one, or
 ``--start``): from the vision estimate taken then (truth at that instant plus the seed's
 error, σ as the scenario states), and from the true pose. The estimator finds its contacts
