@@ -381,15 +381,14 @@ def test_the_in_hand_rotation_keeps_the_same_four_links_in_contact_while_it_turn
     scenario = copy.deepcopy(scenario)
     scenario.estimator.enabled = False
     log = simulate(name, scenario, scenario.duration).log
-    window = log.t >= manipulation_start(scenario)
-    touching = dict(zip(log.contact_link_names, log.in_contact[window].mean(axis=0),
+    start = manipulation_start(scenario)
+    touching = dict(zip(log.contact_link_names, log.in_contact[log.t >= start].mean(axis=0),
                         strict=True))
-    for link in ("link_3.0_tip", "link_7.0_tip", "link_15.0"):
+    steady = ("link_3.0_tip", "link_7.0_tip", "link_15.0")
+    for link in steady:
         assert touching[link] == 1.0, link
     assert touching["link_11.0_tip"] > 0.99
     assert touching["link_15.0_tip"] < 0.05  # the thumb's tip, bent back, barely grazes
-    others = [link for link, share in touching.items() if share > 0.0 and link not in (
-        "link_3.0_tip", "link_7.0_tip", "link_11.0_tip", "link_15.0", "link_15.0_tip")]
-    assert others == []
-    assert true_motion(log.t, log.X_PO_true, manipulation_start(scenario))[
-        "rotation_range_deg"] > 40.0
+    known = (*steady, "link_11.0_tip", "link_15.0_tip")
+    assert [link for link, share in touching.items() if share > 0.0 and link not in known] == []
+    assert true_motion(log.t, log.X_PO_true, start)["rotation_range_deg"] > 40.0

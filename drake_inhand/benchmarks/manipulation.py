@@ -171,21 +171,27 @@ def motion_check(model, log, start: float, scenario, ideal: bool = False) -> dic
             for part, part_log in parts.items()}
 
 
+def simulated_log(job: WindowJob, scenario, source: str):
+    """``scenario`` simulated for the job's seed and duration without the estimator: a
+    JointLog with truth, named ``source``."""
+    from drake_inhand.logs.joint_log import from_native
+    from drake_inhand.simulate import run_simulation
+
+    simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
+    return from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
+                                      duration=job.run.duration, progress=False).log, source)
+
+
 def ideal_sensor_log(job: WindowJob):
     """The job's scenario simulated without the estimator and read by an ideal sensor at the
     scenario's rate (no noise, bias, quantisation or faults): a JointLog with truth."""
-    from drake_inhand.logs.joint_log import from_native
     from drake_inhand.sensors import JointSensorConfig
-    from drake_inhand.simulate import run_simulation
 
     scenario = job_scenario(job.run)
     ideal = JointSensorConfig(rate_hz=scenario.sensor.rate_hz, sigma_q=0.0, sigma_v=0.0,
                               sigma_tau=0.0, torque_kind=scenario.sensor.torque_kind)
-    simulated = dc.replace(scenario, sensor=ideal,
-                           estimator=dc.replace(scenario.estimator, enabled=False))
-    return from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
-                                      duration=job.run.duration, progress=False).log,
-                       f"{job.run.scenario}, ideal sensor")
+    return simulated_log(job, dc.replace(scenario, sensor=ideal),
+                         f"{job.run.scenario}, ideal sensor")
 
 
 def exact_motion(job: WindowJob) -> dict:
@@ -206,18 +212,13 @@ def replay_window(job: WindowJob) -> list[dict]:
     with the motion model's check of that simulation."""
     from pydrake.math import RigidTransform
 
-    from drake_inhand.logs.joint_log import from_native
     from drake_inhand.model_plant import EstimatorModel
     from drake_inhand.replay import prepare_log, run_replay
-    from drake_inhand.simulate import run_simulation
     from drake_inhand.simulation import vision_initial_estimate
 
     scenario = job_scenario(job.run)
     start = window_start(job)
-    simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
-    log = from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
-                                     duration=job.run.duration, progress=False).log,
-                      f"{job.run.scenario} seed {job.run.seed}")
+    log = simulated_log(job, scenario, f"{job.run.scenario} seed {job.run.seed}")
     window = log_from(log, start)
     model = EstimatorModel(scenario)
     motion = motion_check(model, log, start, scenario)
