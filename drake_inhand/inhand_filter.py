@@ -451,9 +451,8 @@ class InHandFilter:
         flat = np.flatnonzero(~sphere)
         for i, gap in zip(flat, self.model.link_gaps([state.contacts[i].link for i in flat]),
                           strict=True):
-            # The anchor's normal, kept from step to step (re-anchoring queries it from off
-            # the surface), not the query's: at an edge, or with the estimate penetrating,
-            # the direction of least penetration turns between the faces.
+            # The anchor's normal, kept from the last re-anchoring, not this query's: with the
+            # estimate penetrating, the direction of least penetration turns between faces.
             gaps[i] = gap.distance * float(normals[i] @ gap.n_P)
             p_PCw[i] = gap.p_PN
         return gaps, p_PCw
@@ -541,7 +540,9 @@ class InHandFilter:
         contact = state.contacts[i]
         sphere = self.model.link_spheres.get(contact.link)
         # From off the surface, an edge or corner has one nearest point and its normal
-        # points from there to the query: the normal of a sphere resting on the edge.
+        # points from there to the query: the normal of a sphere resting on the edge. A flat
+        # link on an edge touches along the normal of a face, its signed-distance pair's;
+        # the query's would turn a little further with each step carried over the edge.
         lift = SURFACE_QUERY_LIFT if sphere is None else sphere[1]
         p_PQ = state.R_PO @ (p_OQ + lift * contact.n_O) + state.p_PO
         surface = self.model.nearest_surface_point(p_PQ)
@@ -549,7 +550,10 @@ class InHandFilter:
             return False
         T_old = contact.T_O
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
-        contact.n_O = state.R_PO.T @ surface.n_P
+        n_P = surface.n_P
+        if sphere is None:
+            n_P = self.model.link_gaps([contact.link])[0].n_P
+        contact.n_O = state.R_PO.T @ n_P
         contact.T_O = gm.tangent_basis(contact.n_O, T_old)
         # ξ and the friction are coordinates in the chart: both their values and their rows
         # of P go into the new one (left in the old, P would describe other directions).

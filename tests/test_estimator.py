@@ -350,6 +350,48 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
 
 
+def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
+    """The thumb's flat distal link lies on the handle's bottom face, across its edge. The
+    point query from off the surface gives an edge the normal towards the query, which each
+    re-anchoring outward turned a little further (in 0.7 s from the face's to the side's, and
+    the link's gap row then pushed the estimate across the handle). A flat link's normal is
+    its signed-distance pair's: here the face's, at every re-anchoring."""
+    from drake_inhand import ekf
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import Contact
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    link = model.link_names.index("link_15.0")
+    assert link not in model.link_spheres
+    model.set_configuration(np.zeros(model.num_joints), RigidTransform())
+    R_PL = model.R_PL(link)
+    # Its collision box (19.6 × 27.5 × 42.3 mm, centred 21.15 mm along z_L): the −x_L face
+    # on the handle's bottom face (outward −z_O), the edge y_O = +15 mm across its middle,
+    # 1 mm deep.
+    x_L, y_L, z_L = R_PL.T
+    R_PO = np.column_stack([y_L, -z_L, -x_L])
+    p_PL = model.finger_points([link], np.zeros((1, 3)))[0][0]
+    edge = np.array([-0.05, 0.015, -0.011])
+    p_PO = p_PL + R_PL @ [-0.0098, 0.0, 0.02115] + 0.001 * x_L - R_PO @ edge
+    state = initial_state(RigidTransform(RotationMatrix(R_PO), p_PO), np.eye(6) * 1e-4,
+                          scenario.estimator)
+    model.set_object_pose(state.X_PO)
+    gap = model.link_gaps([link])[0]
+    assert gap.distance == pytest.approx(-0.001, abs=1e-6)
+    face = np.array([0.0, 0.0, -1.0])
+    contact = Contact(link=link, p_OCo=edge.copy(), n_O=face.copy(),
+                      T_O=gm.tangent_basis(face), p_LCf=np.zeros(3), force=1.0)
+    state.contacts.append(contact)
+    state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
+                                     np.eye(filter_.block))
+    for _ in range(10):
+        # Each correction carries the anchor 1 mm outward, over the edge.
+        assert filter_.reanchor(state, 0, contact.p_OCo + [0.0, 0.001, 0.0])
+        assert np.degrees(np.arccos(contact.n_O @ face)) < 1.0
+        np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
+
 def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_chart():
     """ξ and the friction are coordinates in the contact's tangent chart. When re-anchoring
     turns the chart (here from the handle's edge onto its face: the normal turns by 45°),
