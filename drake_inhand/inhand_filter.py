@@ -53,6 +53,8 @@ class Contact:
     unsupported_since: float | None = None
     # The finger point in P at the last step's measured joint angles (for display).
     p_PCf: np.ndarray = dc.field(default_factory=lambda: np.full(3, np.nan))
+    # A flat link's signed-distance normal at the last measurement, in O: re-anchoring's.
+    n_O_pair: np.ndarray | None = None
 
 
 @dc.dataclass(frozen=True)
@@ -443,7 +445,8 @@ class InHandFilter:
     def flat_gaps(self, state: FilterState, contacts, sphere: np.ndarray):
         """(n,) each flat-link contact's gap along its normal, and (n, 3) the object's witness
         point of it (P), from the link's signed distance at the estimated pose; zero for
-        fingertip spheres, which are measured by their point."""
+        fingertip spheres, which are measured by their point. Keeps each flat link's pair
+        normal for its re-anchoring (``Contact.n_O_pair``)."""
         gaps, p_PCw = np.zeros(len(sphere)), np.zeros((len(sphere), 3))
         if sphere.all():
             return gaps, p_PCw
@@ -455,6 +458,7 @@ class InHandFilter:
             # estimate penetrating, the direction of least penetration turns between faces.
             gaps[i] = gap.distance * float(normals[i] @ gap.n_P)
             p_PCw[i] = gap.p_PN
+            state.contacts[i].n_O_pair = state.R_PO.T @ gap.n_P
         return gaps, p_PCw
 
     def torque_model(self, state: FilterState, contacts):
@@ -550,10 +554,10 @@ class InHandFilter:
             return False
         T_old = contact.T_O
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
-        n_P = surface.n_P
+        contact.n_O = state.R_PO.T @ surface.n_P
         if sphere is None:
-            n_P = self.model.link_gaps([contact.link])[0].n_P
-        contact.n_O = state.R_PO.T @ n_P
+            contact.n_O = contact.n_O_pair if contact.n_O_pair is not None else \
+                state.R_PO.T @ self.model.link_gaps([contact.link])[0].n_P
         contact.T_O = gm.tangent_basis(contact.n_O, T_old)
         # ξ and the friction are coordinates in the chart: both their values and their rows
         # of P go into the new one (left in the old, P would describe other directions).

@@ -355,7 +355,7 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     point query from off the surface gives an edge the normal towards the query, which each
     re-anchoring outward turned a little further (in 0.7 s from the face's to the side's, and
     the link's gap row then pushed the estimate across the handle). A flat link's normal is
-    its signed-distance pair's: here the face's, at every re-anchoring."""
+    its signed-distance pair's, as its gap row's: here the face's, at every re-anchoring."""
     from drake_inhand import ekf
     from drake_inhand import grasp_models as gm
     from drake_inhand.inhand_filter import Contact
@@ -386,7 +386,11 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     state.contacts.append(contact)
     state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
                                      np.eye(filter_.block))
-    for _ in range(10):
+    for k in range(10):
+        if k % 2:
+            # The normal the update's gap row found (else, without one, a query of its own).
+            filter_.flat_gaps(state, filter_.kinematics(state), np.array([False]))
+            assert contact.n_O_pair is not None
         # Each correction carries the anchor 1 mm outward, over the edge.
         assert filter_.reanchor(state, 0, contact.p_OCo + [0.0, 0.001, 0.0])
         assert np.degrees(np.arccos(contact.n_O @ face)) < 1.0
