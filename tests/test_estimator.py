@@ -387,14 +387,15 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
                                      np.eye(filter_.block))
     for k in range(10):
-        if k % 2:
-            # The normal the update's gap row found (else, without one, a query of its own).
+        if k:
+            # The normal the update's gap row found; before any update, a query of its own.
             filter_.flat_gaps(state, filter_.kinematics(state), np.array([False]))
             assert contact.n_O_pair is not None
         # Each correction carries the anchor 1 mm outward, over the edge.
         assert filter_.reanchor(state, 0, contact.p_OCo + [0.0, 0.001, 0.0])
         assert np.degrees(np.arccos(contact.n_O @ face)) < 1.0
         np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
+
 
 def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_chart():
     """ξ and the friction are coordinates in the contact's tangent chart. When re-anchoring
