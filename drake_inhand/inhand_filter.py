@@ -554,10 +554,12 @@ class InHandFilter:
             return False
         T_old = contact.T_O
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
-        contact.n_O = state.R_PO.T @ surface.n_P
-        if sphere is None:
-            contact.n_O = contact.n_O_pair if contact.n_O_pair is not None else \
-                state.R_PO.T @ self.model.link_gaps([contact.link])[0].n_P
+        if sphere is not None:
+            contact.n_O = state.R_PO.T @ surface.n_P
+        elif contact.n_O_pair is not None:
+            contact.n_O = contact.n_O_pair
+        else:  # no update has measured its gap yet
+            contact.n_O = state.R_PO.T @ self.model.link_gaps([contact.link])[0].n_P
         contact.T_O = gm.tangent_basis(contact.n_O, T_old)
         # ξ and the friction are coordinates in the chart: both their values and their rows
         # of P go into the new one (left in the old, P would describe other directions).
