@@ -67,6 +67,24 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
     return float(f) if f.ndim == 0 else f
 
 
+def unexplained_torque(tau: np.ndarray, columns: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
+    """τ less its least-squares fit by the columns: the part of a residual torque that no
+    change of the held contacts' forces explains.
+
+    Parameters
+    ----------
+    tau : (m,) torque (N·m); columns : (m, c) the torque of a unit force along each of the
+    held contacts' force directions (m), ``Jᵀn`` and with friction ``Jᵀt``; c may be 0.
+    Singular values below ``rcond`` times the largest count as zero.
+    """
+    tau = np.asarray(tau, dtype=float)
+    if columns.shape[1] == 0:
+        return tau
+    U, s, _ = np.linalg.svd(columns, full_matrices=False)
+    U = U[:, s > rcond * s[0]]
+    return tau - U @ (U.T @ tau)
+
+
 def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:
     """Gap along the normal ``d = n·(c_f − c_o)`` (m), positive when the finger is outside.
 

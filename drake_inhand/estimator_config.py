@@ -82,8 +82,9 @@ class EstimatorConfig:
     # Only links closer than this to the estimated object are candidates (m); a contact
     # whose finger is further than this from it is dropped.
     detection_distance: float = 0.005
-    # Torque signal for detection: "residual" (τ − ĥ_τ(y), what existing contacts leave
-    # unexplained) or "raw" (the paper's τ).
+    # Torque signal for detection: "residual" (what no change of the held contacts' forces
+    # explains: τ less its least-squares fit by their force directions) or "raw" (the
+    # paper's τ).
     detection_torque: str = "residual"
     # Joint position model: "cartesian" (finger and object contact points compared in P) or
     # "at_measurement" (the paper's eq. 8 linearised at the measured joints: J⁺ of the same

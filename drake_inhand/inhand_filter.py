@@ -467,12 +467,6 @@ class InHandFilter:
             return gm.frictional_torque_model(state.R_PO, contacts, contact_forces(state))
         return gm.torque_model(state.R_PO, contacts, np.array([c.force for c in state.contacts]))
 
-    @staticmethod
-    def contact_forces_P(state: FilterState, contacts) -> np.ndarray:
-        """(n, 3) the force λ_i each contact puts on its finger, in P."""
-        frames_P = gm.contact_frames_P(state.R_PO, contacts)
-        return (frames_P @ contact_forces(state)[:, :, None])[:, :, 0]
-
     def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows,
                              sphere: np.ndarray):
         """Innovation, Jacobian and noise of the contact positions.
@@ -631,12 +625,14 @@ class InHandFilter:
         candidates = self.model.link_object_distances(self.config.detection_distance, skip)
         if not candidates:
             return
+        signal = tau_ext
         if self.config.detection_torque == "residual" and state.contacts:
-            # ĥ_τ of eq. (12) without its Jacobian, which detection does not need.
-            signal = tau_ext - np.einsum("kim,ki->m", gm.stacked(contacts, "J_PCf"),
-                                         self.contact_forces_P(state, contacts))
-        else:
-            signal = tau_ext
+            # The torque rows are loose (sigma_tau_model), so a held contact's force lags its
+            # torque; judged on τ − ĥ_τ, the thumb's tip, on the distal link's body, was added
+            # for the distal link's own force. So a candidate is judged on what no change of
+            # the held contacts' forces explains.
+            signal = cd.unexplained_torque(tau_ext, self.force_columns(
+                gm.stacked(contacts, "J_PCf"), gm.contact_frames_P(state.R_PO, contacts)))
         _, jacobian = self.model.finger_points([d.link for d in candidates],
                                                np.array([d.p_LCf for d in candidates]))
         forces = cd.normal_force_from_torque(jacobian.reshape(len(candidates), 3, -1),
@@ -663,6 +659,13 @@ class InHandFilter:
                 G)
             state.contacts_added += 1
             self.log_event(state, t, "added", candidate.link, weight)
+
+    def force_columns(self, J_PCf: np.ndarray, frames_P: np.ndarray) -> np.ndarray:
+        """(m, n·force_dim): the joint torque of a unit force along each contact's force
+        directions (its normal, then with friction its tangents), from (n, 3, m) Jacobians
+        and (n, 3, 3) frames [n, T] in P."""
+        columns = np.einsum("kim,kij->mkj", J_PCf, frames_P[:, :, :self.force_dim])
+        return columns.reshape(J_PCf.shape[2], -1)
 
     @staticmethod
     def anchor_sensitivity(state: FilterState, contact: Contact, n: int) -> np.ndarray:

@@ -44,6 +44,23 @@ def test_normal_forces_of_stacked_candidates_equal_one_call_each():
     assert forces[2] == 0.0
 
 
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_unexplained_torque_is_what_no_change_of_the_held_forces_fits(seed):
+    rng = np.random.default_rng(seed)
+    J = random_finger_jacobian(rng, finger=1)
+    frame = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    # Two held contacts on one finger, three force directions each: six columns, rank 4.
+    columns = np.hstack([J.T @ frame, 0.5 * J.T @ frame])
+    tau = rng.normal(size=NUM_JOINTS)
+    rest = cd.unexplained_torque(tau, columns)
+    np.testing.assert_allclose(columns.T @ rest, 0.0, atol=1e-12)  # nothing left to fit
+    fit = np.linalg.lstsq(columns, tau, rcond=None)[0]
+    np.testing.assert_allclose(rest, tau - columns @ fit, atol=1e-12)
+    assert np.linalg.norm(rest) > 0.1  # the other fingers' joints keep their torque
+    np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 0))), tau)
+    np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 2))), tau)
+
+
 def test_contact_gap_is_positive_outside_the_object():
     n = np.array([0.0, 0.6, 0.8])
     c_o = np.array([0.1, 0.2, 0.3])

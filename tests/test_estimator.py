@@ -397,6 +397,63 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
         np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
 
 
+def test_a_held_links_lagging_force_does_not_add_the_other_links_of_its_finger():
+    """The torque rows are loose (sigma_tau_model), so a held contact's force lags the torque,
+    and the residual keeps the rest of it. The thumb's tip lies on the distal link's body: its
+    torque column is nearly one of the distal link's, and judged on that residual it was added
+    as a second, false contact (in-hand seeds 1, 19 and 23: held to the end with 2.5-3.5 N,
+    the estimate pulled 12-26 mm across the handle). Detection judges a candidate on what the
+    held contacts cannot explain, so the tip is not added while the index fingertip, pressing
+    on joints of its own, is, with its own force."""
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import Contact
+    from drake_inhand.model_plant import LinkObjectDistance
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    q_close = np.array(scenario.grasp.waypoints[2].q)
+    model.set_configuration(q_close, RigidTransform())
+    state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
+    distal, tip, index_tip = (model.link_names.index(name) for name in
+                              ("link_15.0", "link_15.0_tip", "link_3.0_tip"))
+    # The distal link's -x_L face on the object, whose outward normal is then x_L.
+    n_thumb = model.R_PL(distal)[:, 0]
+    p_LCf = np.array([-0.0098, 0.0, 0.02115])
+    state.contacts.append(Contact(link=distal, p_OCo=np.zeros(3), n_O=n_thumb,
+                                  T_O=gm.tangent_basis(n_thumb), p_LCf=p_LCf, force=1.0))
+    state.P = np.eye(6 + filter_.block) * 1e-4
+    state.Q_c = np.eye(6 + filter_.block)
+    held = filter_.kinematics(state)
+
+    def touching(link, n_P):
+        centre, radius = model.link_spheres[link]
+        p_LCf = centre - radius * model.R_PL(link).T @ n_P
+        p_PCf = model.finger_points([link], p_LCf[None])[0][0]
+        return LinkObjectDistance(link=link, distance=0.0, p_PCf=p_PCf, p_LCf=p_LCf,
+                                  p_PCo=p_PCf, n_P=n_P)
+
+    J_index = model.finger_points([index_tip], np.zeros((1, 3)))[1]
+    n_index = np.linalg.svd(J_index)[0][:, 0]  # the direction the finger's joints move most
+    candidates = [touching(tip, n_thumb), touching(index_tip, n_index)]
+    model.link_object_distances = lambda max_distance, skip=frozenset(): [
+        c for c in candidates if c.link not in skip]
+
+    def torque_of_unit_force(link, p_LCf, n_P):  # Jᵀn
+        return model.finger_points([link], p_LCf[None])[1].T @ n_P
+
+    # The distal link presses with 4 N, the state holds 1 N; the index tip presses with 2 N.
+    a_distal = torque_of_unit_force(distal, p_LCf, n_thumb)
+    tau = 4.0 * a_distal + 2.0 * torque_of_unit_force(index_tip, candidates[1].p_LCf, n_index)
+    a_tip = torque_of_unit_force(tip, candidates[0].p_LCf, n_thumb)
+    judged_on_lag = a_tip @ (tau - 1.0 * a_distal) / (a_tip @ a_tip)  # eq. (23) on τ − ĥ_τ
+    assert judged_on_lag > 1.5  # the tip would pass f_min and rho_plus
+
+    filter_.add_contacts(state, 0.0, tau, held)
+    assert [c.link for c in state.contacts] == [distal, index_tip]
+    assert state.contacts[1].force == pytest.approx(2.0, rel=1e-6)
+
+
 def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_chart():
     """ξ and the friction are coordinates in the contact's tangent chart. When re-anchoring
     turns the chart (here from the handle's edge onto its face: the normal turns by 45°),
