@@ -1,5 +1,6 @@
 """Contact detection and loss, eqs. (21)–(25): the force a link would carry, the weight
-``w = f / sqrt(d)``, and the hysteresis that keeps contacts from chattering. Numpy only.
+``w = f / sqrt(d)``, the hysteresis that keeps contacts from chattering, and the torque that
+held contacts leave unexplained (compiled, numba).
 
 Frames: P palm; monogram names (``p_PCf``: finger contact point Cf in P). All SI.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 
+import numba
 import numpy as np
 
 # Below this ratio |Jᵀn|² / ‖J‖²_F the normal is orthogonal (to 1e-3 in |a|/‖J‖) to every
@@ -75,14 +77,46 @@ def unexplained_torque(tau: np.ndarray, columns: np.ndarray, rcond: float = 1e-9
     ----------
     tau : (m,) torque (N·m); columns : (m, c) the torque of a unit force along each of the
     held contacts' force directions (m), ``Jᵀn`` and with friction ``Jᵀt``; c may be 0.
-    Singular values below ``rcond`` times the largest count as zero.
+    A column whose part outside the span of those before it is shorter than ``rcond``
+    times the longest column adds nothing to the span.
     """
-    tau = np.asarray(tau, dtype=float)
-    if columns.shape[1] == 0:
-        return tau
-    U, s, _ = np.linalg.svd(columns, full_matrices=False)
-    U = U[:, s > rcond * s[0]]
-    return tau - U @ (U.T @ tau)
+    return _unexplained_torque(np.ascontiguousarray(tau, dtype=float),
+                               np.ascontiguousarray(columns, dtype=float), rcond)
+
+
+@numba.njit(cache=True)
+def _unexplained_torque(tau, columns, rcond):
+    # Gram-Schmidt, each vector orthogonalised twice ("twice is enough"), in loops: a few µs
+    # a step, where numpy's SVD of the same (16 × 12) matrix costs tens.
+    m, c = columns.shape
+    basis = np.empty((c, m))  # orthonormal rows
+    longest = 0.0
+    for j in range(c):
+        longest = max(longest, np.sqrt(np.sum(columns[:, j] ** 2)))
+    rank = 0
+    v = np.empty(m)
+    for j in range(c):
+        v[:] = columns[:, j]
+        _orthogonalise(v, basis, rank)
+        length = np.sqrt(np.sum(v**2))
+        if length > rcond * longest and length > 0.0:
+            basis[rank] = v / length
+            rank += 1
+    rest = tau.copy()
+    _orthogonalise(rest, basis, rank)
+    return rest
+
+
+@numba.njit(cache=True, inline="always")
+def _orthogonalise(v, basis, rank):
+    """v less its projection on the first ``rank`` rows of ``basis``, twice (in place)."""
+    for _ in range(2):
+        for i in range(rank):
+            dot = 0.0
+            for k in range(v.size):
+                dot += basis[i, k] * v[k]
+            for k in range(v.size):
+                v[k] -= dot * basis[i, k]
 
 
 def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:

@@ -211,6 +211,7 @@ class InHandFilter:
         if self.compiled:
             measurement_kernel.warm_up()
             motion_kernel.warm_up()
+        cd.unexplained_torque(np.zeros(1), np.ones((1, 1)))  # detection's, compiled now too
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
