@@ -43,7 +43,7 @@ CLEAN_SEEDS = "0-29"
 FAULT_SEEDS = "0-9"
 SPEED_PERIODS = (0.05, 0.001)
 SPEED_SEEDS = "0"
-CALIBRATION_SEEDS = "100-119"
+CALIBRATION_SEEDS = "100-149"
 CALIBRATION_KS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0)
 
 # The share of steps at which the truth must lie inside the 3σ bands.
