@@ -75,8 +75,8 @@ def unexplained_torque(tau: np.ndarray, columns: np.ndarray, rcond: float = 1e-9
 
     Parameters
     ----------
-    tau : (m,) torque (N·m); columns : (m, c) the torque of a unit force along each of the
-    held contacts' force directions (m), ``Jᵀn`` and with friction ``Jᵀt``; c may be 0.
+    tau : (m,) torque (N·m); columns : (m, c) the torque of a unit force (N·m/N) along each
+    of the held contacts' force directions, ``Jᵀn`` and with friction ``Jᵀt``; c may be 0.
     A column whose part outside the span of those before it is shorter than ``rcond``
     times the longest column adds nothing to the span.
     """

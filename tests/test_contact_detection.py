@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 # pytest puts tests/ on the path (rootdir, no __init__.py): share the random kinematics.
-from test_grasp_models import NUM_JOINTS, SEEDS, random_finger_jacobian, random_unit
+from test_grasp_models import (
+    JOINTS_PER_FINGER,
+    NUM_JOINTS,
+    SEEDS,
+    random_finger_jacobian,
+    random_unit,
+)
 
 from drake_inhand import contact_detection as cd
 
@@ -47,16 +53,20 @@ def test_normal_forces_of_stacked_candidates_equal_one_call_each():
 @pytest.mark.parametrize("seed", SEEDS)
 def test_the_unexplained_torque_is_what_no_change_of_the_held_forces_fits(seed):
     rng = np.random.default_rng(seed)
-    J = random_finger_jacobian(rng, finger=1)
-    frame = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    # Two held contacts on one finger, three force directions each: six columns, rank 4.
-    columns = np.hstack([J.T @ frame, 0.5 * J.T @ frame])
+    frames = [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(3)]
+    # Two held contacts on one finger, three force directions each: six columns of rank
+    # JOINTS_PER_FINGER; and one normal on another finger.
+    columns = np.hstack([random_finger_jacobian(rng, finger=1).T @ frames[0],
+                         random_finger_jacobian(rng, finger=1).T @ frames[1],
+                         random_finger_jacobian(rng, finger=2).T @ frames[2][:, :1]])
     tau = rng.normal(size=NUM_JOINTS)
     rest = cd.unexplained_torque(tau, columns)
     np.testing.assert_allclose(columns.T @ rest, 0.0, atol=1e-12)  # nothing left to fit
     fit = np.linalg.lstsq(columns, tau, rcond=None)[0]
     np.testing.assert_allclose(rest, tau - columns @ fit, atol=1e-12)
-    assert np.linalg.norm(rest) > 0.1  # the other fingers' joints keep their torque
+    finger_1 = slice(JOINTS_PER_FINGER, 2 * JOINTS_PER_FINGER)
+    np.testing.assert_allclose(rest[finger_1], 0.0, atol=1e-12)  # all explained there
+    np.testing.assert_array_equal(rest[:JOINTS_PER_FINGER], tau[:JOINTS_PER_FINGER])
     np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 0))), tau)
     np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 2))), tau)
 

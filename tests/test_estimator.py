@@ -401,8 +401,8 @@ def test_a_held_links_lagging_force_does_not_add_the_other_links_of_its_finger()
     """The torque rows are loose (sigma_tau_model), so a held contact's force lags the torque,
     and the residual keeps the rest of it. The thumb's tip lies on the distal link's body: its
     torque column is nearly one of the distal link's, and judged on that residual it was added
-    as a second, false contact (in-hand seeds 1, 19 and 23: held to the end with 2.5-3.5 N,
-    the estimate pulled 12-26 mm across the handle). Detection judges a candidate on what the
+    as a second, false contact (in-hand seeds 1 and 19: held to the end with about 3 N, the
+    estimate pulled 15-23 mm across the handle). Detection judges a candidate on what the
     held contacts cannot explain, so the tip is not added while the index fingertip, pressing
     on joints of its own, is, with its own force."""
     from drake_inhand import grasp_models as gm
