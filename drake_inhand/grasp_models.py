@@ -519,8 +519,16 @@ def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinemati
     H[:, ROTATION_SLICE] = J_T @ (-skew_stack(lambdas)).reshape(3 * n, 3)
     force_columns = (POSE_DIM + contact_block_dim(3) * np.arange(n)[:, None] + SURFACE_DIM
                      + np.arange(3)).ravel()
-    H[:, force_columns] = np.einsum("kim,kil->mkl", J, frames_P).reshape(m, 3 * n)
+    H[:, force_columns] = force_torque_columns(J, frames_P)
     return h, H
+
+
+def force_torque_columns(J_PCf: np.ndarray, frames_P: np.ndarray) -> np.ndarray:
+    """(m, n·k): the joint torque of a unit force along each of n contacts' k force directions
+    (``J_iᵀ d``), from (n, 3, m) Jacobians and (n, 3, k) directions in P (the frame's first
+    k columns: the normal, then the tangents)."""
+    n, _, m = J_PCf.shape
+    return np.einsum("kim,kil->mkl", J_PCf, frames_P).reshape(m, n * frames_P.shape[2])
 
 
 def contact_frames_P(R_PO: np.ndarray, contacts: Sequence[ContactKinematics]) -> np.ndarray:

@@ -632,8 +632,9 @@ class InHandFilter:
             # torque; judged on τ − ĥ_τ, the thumb's tip, on the distal link's body, was added
             # for the distal link's own force. So a candidate is judged on what no change of
             # the held contacts' forces explains.
-            signal = cd.unexplained_torque(tau_ext, self.force_columns(
-                gm.stacked(contacts, "J_PCf"), gm.contact_frames_P(state.R_PO, contacts)))
+            signal = cd.unexplained_torque(tau_ext, gm.force_torque_columns(
+                gm.stacked(contacts, "J_PCf"),
+                gm.contact_frames_P(state.R_PO, contacts)[:, :, :self.force_dim]))
         _, jacobian = self.model.finger_points([d.link for d in candidates],
                                                np.array([d.p_LCf for d in candidates]))
         forces = cd.normal_force_from_torque(jacobian.reshape(len(candidates), 3, -1),
@@ -660,13 +661,6 @@ class InHandFilter:
                 G)
             state.contacts_added += 1
             self.log_event(state, t, "added", candidate.link, weight)
-
-    def force_columns(self, J_PCf: np.ndarray, frames_P: np.ndarray) -> np.ndarray:
-        """(m, n·force_dim): the joint torque of a unit force along each contact's force
-        directions (its normal, then with friction its tangents), from (n, 3, m) Jacobians
-        and (n, 3, 3) frames [n, T] in P."""
-        columns = np.einsum("kim,kij->mkj", J_PCf, frames_P[:, :, :self.force_dim])
-        return columns.reshape(J_PCf.shape[2], -1)
 
     @staticmethod
     def anchor_sensitivity(state: FilterState, contact: Contact, n: int) -> np.ndarray:
