@@ -48,9 +48,9 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
     """Eq. (23): ``f = (Jᵀ n)⁺ τ = aᵀτ / aᵀa`` with ``a = Jᵀ n``.
 
     The normal force (N) along the object's outward normal n_P that best explains the joint
-    torque τ (the external torque, or the residual τ − ĥ_τ that existing contacts leave).
-    Positive when the object pushes the finger. 0 when ``aᵀa ≤ rcond ‖J‖²_F``: the normal is
-    orthogonal to every motion of the finger point and τ says nothing about f.
+    torque τ (the external torque, or what the held contacts leave of it). Positive when the
+    object pushes the finger. 0 when ``aᵀa ≤ rcond ‖J‖²_F``: the normal is orthogonal to
+    every motion of the finger point and τ says nothing about f.
 
     Parameters
     ----------
@@ -59,49 +59,82 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
     Returns a float, or (k,) for k candidates.
     """
     J_PCf = np.asarray(J_PCf, dtype=float)
-    n_P = np.asarray(n_P, dtype=float)
-    a = np.einsum("...im,...i->...m", J_PCf, n_P)
-    a_squared = np.einsum("...m,...m->...", a, a)
-    observable = (a_squared > rcond * np.einsum("...im,...im->...", J_PCf, J_PCf)) & (
-        a_squared > 0.0)
-    f = np.where(observable, (a @ np.asarray(tau, dtype=float)) / np.where(
-        observable, a_squared, 1.0), 0.0)
-    return float(f) if f.ndim == 0 else f
-
-
-def unexplained_torque(tau: np.ndarray, columns: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
-    """τ less its least-squares fit by the columns: the part of a residual torque that no
-    change of the held contacts' forces explains.
-
-    Parameters
-    ----------
-    tau : (m,) torque (N·m); columns : (m, c) the torque of a unit force (N·m/N) along each
-    of the held contacts' force directions, ``Jᵀn`` and with friction ``Jᵀt``; c may be 0.
-    A column whose part outside the span of those before it is shorter than ``rcond``
-    times the longest column adds nothing to the span.
-    """
-    return _unexplained_torque(np.ascontiguousarray(tau, dtype=float),
-                               np.ascontiguousarray(columns, dtype=float), rcond)
+    single = J_PCf.ndim == 2
+    f = _normal_forces(np.ascontiguousarray(J_PCf.reshape(-1, 3, J_PCf.shape[-1])),
+                       np.ascontiguousarray(np.reshape(n_P, (-1, 3)), dtype=float),
+                       np.ascontiguousarray(tau, dtype=float), rcond)
+    return float(f[0]) if single else f
 
 
 @numba.njit(cache=True)
-def _unexplained_torque(tau, columns, rcond):
+def _normal_forces(J, n, tau, rcond):
+    # Loops, not einsums: at a 1 ms period the step cannot spare numpy's µs a call.
+    k, _, m = J.shape
+    f = np.zeros(k)
+    for c in range(k):
+        a_squared = a_tau = J_squared = 0.0
+        for j in range(m):
+            a = J[c, 0, j] * n[c, 0] + J[c, 1, j] * n[c, 1] + J[c, 2, j] * n[c, 2]
+            a_squared += a * a
+            a_tau += a * tau[j]
+            J_squared += J[c, 0, j] ** 2 + J[c, 1, j] ** 2 + J[c, 2, j] ** 2
+        if a_squared > rcond * J_squared and a_squared > 0.0:
+            f[c] = a_tau / a_squared
+    return f
+
+
+def unexplained_torque(tau: np.ndarray, J_PCf: np.ndarray, directions_P: np.ndarray,
+                       rcond: float = 1e-9) -> np.ndarray:
+    """τ less its least-squares fit by the torques ``J_iᵀ d`` of a unit force along each of
+    the held contacts' force directions d: the part of a torque that no change of the held
+    contacts' forces explains.
+
+    Parameters
+    ----------
+    tau : (m,) torque (N·m); J_PCf : (n, 3, m) the held contacts' translational Jacobians;
+    directions_P : (n, 3, k) their force directions in P (the normal, and with friction the
+    tangents); n may be 0. A direction whose torque column has a part outside the span of
+    those before it shorter than ``rcond`` times the longest column adds nothing to the span.
+    """
+    return _unexplained_torque(np.ascontiguousarray(tau, dtype=float),
+                               np.ascontiguousarray(J_PCf, dtype=float),
+                               np.ascontiguousarray(directions_P, dtype=float), rcond)
+
+
+@numba.njit(cache=True)
+def _unexplained_torque(tau, J, directions, rcond):
     # Gram-Schmidt, each vector orthogonalised twice ("twice is enough"), in loops: a few µs
-    # a step, where numpy's SVD of the same (16 × 12) matrix costs tens.
-    m, c = columns.shape
-    basis = np.empty((c, m))  # orthonormal rows
+    # a step, where numpy's SVD of the same (16 × 33) matrix costs tens.
+    n, m, k = J.shape[0], tau.size, directions.shape[2]
+    columns = np.empty((n * k, m))  # one torque column a row
     longest = 0.0
-    for j in range(c):
-        longest = max(longest, np.sqrt(np.sum(columns[:, j] ** 2)))
+    for i in range(n):
+        for l in range(k):
+            row = i * k + l
+            length = 0.0
+            for j in range(m):
+                value = (J[i, 0, j] * directions[i, 0, l] + J[i, 1, j] * directions[i, 1, l]
+                         + J[i, 2, j] * directions[i, 2, l])
+                columns[row, j] = value
+                length += value * value
+            longest = max(longest, np.sqrt(length))
+    basis = np.empty((m, m))  # orthonormal rows
     rank = 0
-    v = np.empty(m)
-    for j in range(c):
-        v[:] = columns[:, j]
+    for row in range(n * k):
+        if rank == m:
+            break
+        v = columns[row]
         _orthogonalise(v, basis, rank)
-        length = np.sqrt(np.sum(v**2))
+        length = 0.0
+        for j in range(m):
+            length += v[j] * v[j]
+        length = np.sqrt(length)
         if length > rcond * longest and length > 0.0:
-            basis[rank] = v / length
+            for j in range(m):
+                basis[rank, j] = v[j] / length
             rank += 1
+    if rank == m:
+        return np.zeros(m)  # the columns span every torque: nothing is left unexplained
     rest = tau.copy()
     _orthogonalise(rest, basis, rank)
     return rest
@@ -113,10 +146,10 @@ def _orthogonalise(v, basis, rank):
     for _ in range(2):
         for i in range(rank):
             dot = 0.0
-            for k in range(v.size):
-                dot += basis[i, k] * v[k]
-            for k in range(v.size):
-                v[k] -= dot * basis[i, k]
+            for j in range(v.size):
+                dot += basis[i, j] * v[j]
+            for j in range(v.size):
+                v[j] -= dot * basis[i, j]
 
 
 def contact_gap(p_PCf_meas: np.ndarray, c_o: np.ndarray, n_P: np.ndarray) -> np.ndarray | float:

@@ -211,7 +211,9 @@ class InHandFilter:
         if self.compiled:
             measurement_kernel.warm_up()
             motion_kernel.warm_up()
-        cd.unexplained_torque(np.zeros(1), np.ones((1, 1)))  # detection's, compiled now too
+        # Detection's kernels, compiled now too.
+        cd.unexplained_torque(np.zeros(1), np.ones((1, 3, 1)), np.ones((1, 3, 1)))
+        cd.normal_force_from_torque(np.ones((1, 3, 1)), np.ones((1, 3)), np.zeros(1))
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -275,7 +277,8 @@ class InHandFilter:
         dt = 0.0 if state.t_prev is None else max(t - state.t_prev, 0.0)
         q = self.screen(state, np.asarray(q, dtype=float), v, dt)
         self.predict(state, q, v, dt)
-        self.model.set_configuration(q, state.X_PO)
+        self.model.set_configuration(q)
+        self.model.place_object(state.R_PO, state.p_PO)
         tau_ext = self.external_torque(v, tau)
         contacts = self.kinematics(state)
         if self.handle_slip(state, contacts):
@@ -338,7 +341,8 @@ class InHandFilter:
             if state.kinematics_prev is not None and state.kinematics_prev[0] == links:
                 _, positions, J = state.kinematics_prev
             else:
-                self.model.set_configuration(state.q_prev, state.X_PO)
+                self.model.set_configuration(state.q_prev)
+                self.model.place_object(state.R_PO, state.p_PO)
                 positions, J = self.model.finger_points(
                     list(links), np.array([c.p_LCf for c in state.contacts]))
             displacement = self.joint_displacement(state, q, v, dt)
@@ -453,13 +457,15 @@ class InHandFilter:
             return gaps, p_PCw
         normals, _ = surface_at_pose(state, contacts)
         flat = np.flatnonzero(~sphere)
-        for i, gap in zip(flat, self.model.link_gaps([state.contacts[i].link for i in flat]),
-                          strict=True):
-            # The anchor's normal, kept from the last re-anchoring, not this query's: with the
-            # estimate penetrating, the direction of least penetration turns between faces.
-            gaps[i] = gap.distance * float(normals[i] @ gap.n_P)
-            p_PCw[i] = gap.p_PN
-            state.contacts[i].n_O_pair = state.R_PO.T @ gap.n_P
+        found = self.model.link_gaps([state.contacts[i].link for i in flat.tolist()])
+        n_P = np.array([gap.n_P for gap in found])
+        # The anchor's normal, kept from the last re-anchoring, not this query's: with the
+        # estimate penetrating, the direction of least penetration turns between faces.
+        gaps[flat] = np.array([gap.distance for gap in found]) * np.einsum(
+            "ki,ki->k", normals[flat], n_P)
+        p_PCw[flat] = [gap.p_PN for gap in found]
+        for i, n_O in zip(flat.tolist(), n_P @ state.R_PO, strict=True):
+            state.contacts[i].n_O_pair = n_O
         return gaps, p_PCw
 
     def torque_model(self, state: FilterState, contacts):
@@ -517,7 +523,7 @@ class InHandFilter:
         else:
             state.R_PO = renormalize(exp_so3(delta[3:6]) @ state.R_PO)
         # Re-anchoring queries the object's surface at its corrected pose.
-        self.model.set_object_pose(state.X_PO)
+        self.model.place_object(state.R_PO, state.p_PO)
         blocks = delta[6:].reshape(len(state.contacts), self.block)
         if self.force_dim == 3:
             forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
@@ -632,9 +638,11 @@ class InHandFilter:
             # torque; judged on τ − ĥ_τ, the thumb's tip, on the distal link's body, was added
             # for the distal link's own force. So a candidate is judged on what no change of
             # the held contacts' forces explains.
-            signal = cd.unexplained_torque(tau_ext, gm.force_torque_columns(
-                gm.stacked(contacts, "J_PCf"),
-                gm.contact_frames_P(state.R_PO, contacts)[:, :, :self.force_dim]))
+            signal = cd.unexplained_torque(
+                tau_ext, gm.stacked(contacts, "J_PCf"),
+                gm.contact_frames_P(state.R_PO, contacts)[:, :, :self.force_dim])
+            if not signal.any():
+                return  # the held contacts' forces can explain every torque
         _, jacobian = self.model.finger_points([d.link for d in candidates],
                                                np.array([d.p_LCf for d in candidates]))
         forces = cd.normal_force_from_torque(jacobian.reshape(len(candidates), 3, -1),

@@ -16,7 +16,7 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Sphere
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
@@ -164,17 +164,24 @@ class EstimatorModel:
         inspector = self._scene_graph.model_inspector()
         return [(inspector.GetShape(g), self._X_BG[g]) for g in self._object_geometry_order]
 
-    def set_configuration(self, q: np.ndarray, X_PO: RigidTransform) -> None:
-        """Hand joint angles q (m,) in model joint order and the object pose X_PO."""
+    def set_configuration(self, q: np.ndarray, X_PO: RigidTransform | None = None) -> None:
+        """Hand joint angles q (m,) in model joint order and, if given, the object pose X_PO."""
         self._q = np.array(q, dtype=float)
         self._kinematics.set_positions(self._q)
-        self.set_object_pose(X_PO)
+        self._body_poses = None
+        self._plant_synced = False
+        if X_PO is not None:
+            self.set_object_pose(X_PO)
 
     def set_object_pose(self, X_PO: RigidTransform) -> None:
         """The object pose X_PO alone, the joint angles kept."""
-        self._X_PO = X_PO
         X34 = X_PO.GetAsMatrix34()
-        self._R_PO, self._p_PO = X34[:, :3], X34[:, 3]
+        self.place_object(X34[:, :3], X34[:, 3])
+
+    def place_object(self, R_PO: np.ndarray, p_PO: np.ndarray) -> None:
+        """The object pose as the filter keeps it, R_PO (3, 3) and p_PO (3,), which the model
+        reads and never writes into: a RigidTransform each step costs the filter µs."""
+        self._R_PO, self._p_PO, self._X_PO = R_PO, p_PO, None
         self._body_poses = None  # the links' and the object's, for the compiled query
         self._plant_synced = False
 
@@ -184,6 +191,8 @@ class EstimatorModel:
         spends 10–20 µs a step setting it."""
         if not self._plant_synced:
             self._plant.SetPositions(self._plant_context, self._hand, self._q)
+            if self._X_PO is None:
+                self._X_PO = RigidTransform(RotationMatrix(self._R_PO), self._p_PO)
             self._plant.SetFreeBodyPose(self._plant_context, self._object_body, self._X_PO)
             self._plant_synced = True
         return self._plant_context

@@ -53,22 +53,40 @@ def test_normal_forces_of_stacked_candidates_equal_one_call_each():
 @pytest.mark.parametrize("seed", SEEDS)
 def test_the_unexplained_torque_is_what_no_change_of_the_held_forces_fits(seed):
     rng = np.random.default_rng(seed)
-    frames = [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(3)]
-    # Two held contacts on one finger, three force directions each: six columns of rank
-    # JOINTS_PER_FINGER; and one normal on another finger.
-    columns = np.hstack([random_finger_jacobian(rng, finger=1).T @ frames[0],
-                         random_finger_jacobian(rng, finger=1).T @ frames[1],
-                         random_finger_jacobian(rng, finger=2).T @ frames[2][:, :1]])
+    # Two held contacts on finger 1, three force directions each: six columns of rank
+    # JOINTS_PER_FINGER; and one on finger 2, whose three columns leave one direction free.
+    J = np.stack([random_finger_jacobian(rng, finger=f) for f in (1, 1, 2)])
+    directions = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(3)])
     tau = rng.normal(size=NUM_JOINTS)
-    rest = cd.unexplained_torque(tau, columns)
-    np.testing.assert_allclose(columns.T @ rest, 0.0, atol=1e-12)  # nothing left to fit
-    fit = np.linalg.lstsq(columns, tau, rcond=None)[0]
-    np.testing.assert_allclose(rest, tau - columns @ fit, atol=1e-12)
+    for k in (3, 1):  # with friction, and normals only
+        columns = np.hstack([J[i].T @ directions[i, :, :k] for i in range(3)])
+        rest = cd.unexplained_torque(tau, J, directions[:, :, :k])
+        np.testing.assert_allclose(columns.T @ rest, 0.0, atol=1e-12)  # nothing left to fit
+        fit = np.linalg.lstsq(columns, tau, rcond=None)[0]
+        np.testing.assert_allclose(rest, tau - columns @ fit, atol=1e-12)
+        np.testing.assert_array_equal(rest[:JOINTS_PER_FINGER], tau[:JOINTS_PER_FINGER])
     finger_1 = slice(JOINTS_PER_FINGER, 2 * JOINTS_PER_FINGER)
+    rest = cd.unexplained_torque(tau, J, directions)
     np.testing.assert_allclose(rest[finger_1], 0.0, atol=1e-12)  # all explained there
-    np.testing.assert_array_equal(rest[:JOINTS_PER_FINGER], tau[:JOINTS_PER_FINGER])
-    np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 0))), tau)
-    np.testing.assert_array_equal(cd.unexplained_torque(tau, np.zeros((NUM_JOINTS, 2))), tau)
+    assert np.linalg.norm(rest[2 * JOINTS_PER_FINGER:3 * JOINTS_PER_FINGER]) > 1e-3
+    np.testing.assert_array_equal(
+        cd.unexplained_torque(tau, np.zeros((0, 3, NUM_JOINTS)), np.zeros((0, 3, 3))), tau)
+    np.testing.assert_array_equal(
+        cd.unexplained_torque(tau, np.zeros((2, 3, NUM_JOINTS)), directions[:2]), tau)
+
+
+def test_no_torque_is_unexplained_when_the_held_forces_span_every_joint():
+    rng = np.random.default_rng(7)
+    # Two contacts with friction on each finger span all its joints, so all the hand's.
+    fingers = NUM_JOINTS // JOINTS_PER_FINGER
+    J = np.stack([random_finger_jacobian(rng, finger=f) for f in range(fingers)
+                  for _ in range(2)])
+    directions = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in J])
+    np.testing.assert_array_equal(
+        cd.unexplained_torque(rng.normal(size=NUM_JOINTS), J, directions), 0.0)
+    # Normals only, one a finger: most of the torque is left.
+    rest = cd.unexplained_torque(np.ones(NUM_JOINTS), J[::2], directions[::2, :, :1])
+    assert np.linalg.norm(rest) > 0.5 * np.sqrt(NUM_JOINTS)
 
 
 def test_contact_gap_is_positive_outside_the_object():

@@ -59,7 +59,7 @@ UPDATE_PARTS = (
 )
 # EstimatorModel methods the filter calls: compiled kinematics, gravity and distances, and
 # pydrake's point query (nearest_surface_point).
-MODEL_CALLS = ("set_configuration", "set_object_pose", "finger_points", "gravity_torques",
+MODEL_CALLS = ("set_configuration", "place_object", "finger_points", "gravity_torques",
                "link_object_distances", "link_gaps", "nearest_surface_point", "R_PL")
 
 
