@@ -109,12 +109,12 @@ def _unexplained_torque(tau, J, directions, rcond):
     columns = np.empty((n * k, m))  # one torque column a row
     longest = 0.0
     for i in range(n):
-        for l in range(k):
-            row = i * k + l
+        for d in range(k):
+            row = i * k + d
             length = 0.0
             for j in range(m):
-                value = (J[i, 0, j] * directions[i, 0, l] + J[i, 1, j] * directions[i, 1, l]
-                         + J[i, 2, j] * directions[i, 2, l])
+                value = (J[i, 0, j] * directions[i, 0, d] + J[i, 1, j] * directions[i, 1, d]
+                         + J[i, 2, j] * directions[i, 2, d])
                 columns[row, j] = value
                 length += value * value
             longest = max(longest, np.sqrt(length))
