@@ -60,9 +60,14 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
     """
     J_PCf = np.asarray(J_PCf, dtype=float)
     single = J_PCf.ndim == 2
-    f = _normal_forces(np.ascontiguousarray(J_PCf.reshape(-1, 3, J_PCf.shape[-1])),
-                       np.ascontiguousarray(np.reshape(n_P, (-1, 3)), dtype=float),
-                       np.ascontiguousarray(tau, dtype=float), rcond)
+    J = np.ascontiguousarray(J_PCf.reshape(-1, 3, J_PCf.shape[-1]))
+    n = np.ascontiguousarray(np.reshape(n_P, (-1, 3)), dtype=float)
+    tau = np.ascontiguousarray(tau, dtype=float)
+    # The kernel does not check its bounds.
+    if len(n) != len(J) or tau.shape != (J.shape[2],):
+        raise ValueError(f"normal_force_from_torque: J {J_PCf.shape}, n {np.shape(n_P)} and "
+                         f"tau {tau.shape} do not match")
+    f = _normal_forces(J, n, tau, rcond)
     return float(f[0]) if single else f
 
 
@@ -96,9 +101,15 @@ def unexplained_torque(tau: np.ndarray, J_PCf: np.ndarray, directions_P: np.ndar
     tangents); n may be 0. A direction whose torque column has a part outside the span of
     those before it shorter than ``rcond`` times the longest column adds nothing to the span.
     """
-    return _unexplained_torque(np.ascontiguousarray(tau, dtype=float),
-                               np.ascontiguousarray(J_PCf, dtype=float),
-                               np.ascontiguousarray(directions_P, dtype=float), rcond)
+    tau = np.ascontiguousarray(tau, dtype=float)
+    J = np.ascontiguousarray(J_PCf, dtype=float)
+    directions = np.ascontiguousarray(directions_P, dtype=float)
+    # The kernel does not check its bounds.
+    if (J.ndim != 3 or directions.ndim != 3 or J.shape[1] != 3 or directions.shape[1] != 3
+            or len(J) != len(directions) or tau.shape != (J.shape[2],)):
+        raise ValueError(f"unexplained_torque: tau {tau.shape}, J {J.shape} and directions "
+                         f"{directions.shape} do not match (m,), (n, 3, m), (n, 3, k)")
+    return _unexplained_torque(tau, J, directions, rcond)
 
 
 @numba.njit(cache=True)

@@ -75,6 +75,18 @@ def test_the_unexplained_torque_is_what_no_change_of_the_held_forces_fits(seed):
         cd.unexplained_torque(tau, np.zeros((2, 3, NUM_JOINTS)), directions[:2]), tau)
 
 
+def test_detection_kernels_refuse_shapes_that_do_not_match():
+    J = np.zeros((2, 3, NUM_JOINTS))
+    with pytest.raises(ValueError, match="do not match"):
+        cd.normal_force_from_torque(J, np.zeros((3, 3)), np.zeros(NUM_JOINTS))
+    with pytest.raises(ValueError, match="do not match"):
+        cd.normal_force_from_torque(J, np.zeros((2, 3)), np.zeros(NUM_JOINTS - 1))
+    with pytest.raises(ValueError, match="do not match"):
+        cd.unexplained_torque(np.zeros(NUM_JOINTS), J, np.zeros((1, 3, 3)))
+    with pytest.raises(ValueError, match="do not match"):
+        cd.unexplained_torque(np.zeros(NUM_JOINTS + 1), J, np.zeros((2, 3, 3)))
+
+
 def test_no_torque_is_unexplained_when_the_held_forces_span_every_joint():
     rng = np.random.default_rng(7)
     # Two contacts with friction on each finger span all its joints, so all the hand's.
