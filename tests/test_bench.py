@@ -220,8 +220,48 @@ def test_a_bench_with_another_contact_model_says_so_and_never_writes_the_readme(
 def test_a_calibration_with_another_contact_model_runs_every_k_with_it(tmp_path):
     assert bench.main(["--calibrate", "--scenarios", "fingertip_grasp", "--seeds", "100",
                        "--ks", "4", "8", "--duration", "0.3", "--quiet", "--out",
-                       str(tmp_path), "--contact-model", "hydroelastic_with_fallback"]) == 0
+                       str(tmp_path), "--contact-model", "hydroelastic_with_fallback",
+                       "--estimator", "detection_torque=raw"]) == 0
     data = json.loads((tmp_path / "calibration.json").read_text())
     assert [r["contact_model"] for r in data["runs"]] == ["hydroelastic_with_fallback"] * 2
-    assert "simulated with hydroelastic_with_fallback contact" in (
-        tmp_path / "calibration.md").read_text()
+    assert [r["estimator_overrides"] for r in data["runs"]] == [
+        {"detection_torque": "raw"}] * 2
+    assert ("simulated with hydroelastic_with_fallback contact, estimator detection_torque = "
+            "raw") in (tmp_path / "calibration.md").read_text()
+
+
+def test_a_bench_of_other_estimator_settings_runs_them_everywhere_and_says_so(tmp_path):
+    args = ["--scenarios", "fingertip_grasp", "--seeds", "0", "--fault-seeds", "0", "--faults",
+            "spikes", "--speed-seeds", "0", "--periods", "0.05", "--duration", "0.3", "--quiet",
+            "--estimator", "detection_torque=raw", "--k", "5"]
+    assert bench.main(args + ["--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "bench.json").read_text())
+    assert data["config"]["estimator_overrides"] == {"detection_torque": "raw"}
+    assert data["config"]["k"] == 5.0
+    runs = data["runs"] + data["speed_runs"]
+    assert [r["estimator_overrides"] for r in runs] == [{"detection_torque": "raw"}] * 3
+    assert (tmp_path / "bench.md").read_text().count(
+        "estimator detection_torque = raw, model σ and Q at k = 5") == 3
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{bench.README_BEGIN}\n{bench.README_END}\n")
+    with pytest.raises(ValueError, match="--readme takes the estimator's defaults"):
+        bench.main(args + ["--readme", str(readme)])
+    with pytest.raises(ValueError, match="--calibrate runs every k"):
+        bench.main(["--calibrate", "--k", "5"])
+    with pytest.raises(ValueError, match="detection_torque"):
+        bench.main(["--estimator", "detection_torque=sideways"])
+    with pytest.raises(ValueError, match="--k must be positive"):
+        bench.main(["--k", "0"])
+
+
+def test_the_calibration_knob_scales_every_calibrated_field_from_the_default():
+    from drake_inhand.estimator_config import CALIBRATED_K
+    from drake_inhand.evaluate import RunJob, job_scenario
+
+    default = job_scenario(RunJob("fingertip_grasp", 0)).estimator
+    scaled = job_scenario(RunJob("fingertip_grasp", 0, estimator_scales=bench_cases
+                                 .calibration_scales(2 * CALIBRATED_K))).estimator
+    for field in bench_cases.CALIBRATED_SIGMAS:
+        assert getattr(scaled, field) == pytest.approx(2 * getattr(default, field))
+    for field in bench_cases.CALIBRATED_DENSITIES:
+        assert getattr(scaled, field) == pytest.approx(4 * getattr(default, field))
