@@ -104,6 +104,18 @@ def job_scenario(job: RunJob, where: str = ""):
     return scenario
 
 
+def estimator_overrides(texts: list[str], names, program: str) -> dict:
+    """The EstimatorConfig fields of ``--estimator FIELD=VALUE``, each checked in every
+    scenario of ``names`` before any run starts (a ValueError names the scenario)."""
+    overrides = dict(parse_override(text) for text in texts)
+    if "enabled" in overrides:
+        raise ValueError(f"--estimator enabled: {program} always runs the estimator")
+    for name in names:
+        job_scenario(RunJob(name, 0, estimator_overrides=overrides),
+                     f"{name} with --estimator {' '.join(texts)}")
+    return overrides
+
+
 def run_one(job: RunJob) -> dict:
     """Simulates one job with the estimator; returns its summary."""
     from drake_inhand.logs.native import save_native_log
@@ -237,13 +249,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
     try:
-        overrides = dict(parse_override(text) for text in args.estimator)
-        if "enabled" in overrides:
-            raise ValueError("--estimator enabled: evaluate always runs the estimator")
+        overrides = estimator_overrides(args.estimator, names, "evaluate")
         seeds = parse_seeds(args.seeds)
-        for name in names:  # out-of-range values fail here, before any run starts
-            job_scenario(RunJob(name, 0, estimator_overrides=overrides),
-                         f"{name} with --estimator {' '.join(args.estimator)}")
     except ValueError as error:
         parser.error(str(error))
     summaries = evaluate(names, seeds, period=args.period, jobs=args.jobs,
