@@ -26,6 +26,7 @@ from drake_inhand.evaluate import (
     PAPER,
     RunJob,
     estimator_overrides,
+    estimator_settings,
     parse_seeds,
     run_all,
     simulated_with,
@@ -166,11 +167,8 @@ def _simulated(config: dict) -> str:
     """', simulated with X contact' when the runs replaced the scenarios' contact model, and
     the estimator settings that replaced the defaults."""
     contact = config.get("contact_model", "scenario's")
-    k = config.get("k")
     return (simulated_with("" if contact == "scenario's" else contact)
-            + "".join(f", estimator {field} = {value}"
-                      for field, value in config.get("estimator_overrides", {}).items())
-            + ("" if k is None else f", model σ and Q at k = {k:g}"))
+            + estimator_settings(config.get("estimator_overrides", {}), config.get("k")))
 
 
 def format_markdown(bench: dict) -> str:
@@ -440,9 +438,9 @@ def main(argv=None) -> int:
                          "for the bench (and --estimator for the calibration)")
     if args.k is not None and args.calibrate:
         raise ValueError("--calibrate runs every k of --ks; --k is for the bench")
-    if args.k is not None and not args.k > 0:
-        raise ValueError(f"--k must be positive, got {args.k:g}")
     overrides = estimator_overrides(args.estimator, names, "the bench")
+    if args.k is not None:
+        cases.calibration_scales(args.k)  # a bad knob fails before any run starts
     if args.long_run is not None and args.calibrate:
         raise ValueError("--long-run and --calibrate are two different runs: give one")
     if args.long_run is not None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.bench_cases import calibration_scales
 from drake_inhand.estimator_config import parse_override
 from drake_inhand.scenario import (
     CONTACT_MODELS,
@@ -128,12 +129,20 @@ def run_one(job: RunJob) -> dict:
         save_native_log(Path(job.log_dir) / f"{job.scenario}_seed{job.seed}.npz", result.log)
     return result.summary() | {"case": job.label, "exact_start": job.exact_start,
                                "contact_model": scenario.plant_config.contact_model,
-                               "estimator_overrides": dict(job.estimator_overrides)}
+                               "estimator_overrides": dict(job.estimator_overrides),
+                               "estimator_scales": dict(job.estimator_scales)}
 
 
 def simulated_with(contact_model: str) -> str:
     """', simulated with X contact' for a replaced contact model ('' keeps the scenario's)."""
     return f", simulated with {contact_model} contact" if contact_model else ""
+
+
+def estimator_settings(overrides: dict, k: float | None) -> str:
+    """', estimator F = V, model σ and Q at k = K' for the settings that replaced the
+    defaults ('' for none)."""
+    return ("".join(f", estimator {field} = {value}" for field, value in overrides.items())
+            + ("" if k is None else f", model σ and Q at k = {k:g}"))
 
 
 def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate", work=None) -> list:
@@ -150,12 +159,16 @@ def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate", work=
 
 
 def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=True,
-             exact_start=False, contact_model="", estimator_overrides=None) -> list:
+             exact_start=False, contact_model="", estimator_overrides=None, k=None) -> list:
+    """Every scenario of ``names`` over ``seeds``; ``k``: the calibration's knob in place of
+    CALIBRATED_K (``bench_cases.calibration_scales``)."""
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
+    scales = {} if k is None else calibration_scales(k)
     work = [RunJob(name, seed, period, None if log_dir is None else str(log_dir),
                    exact_start=exact_start, contact_model=contact_model,
-                   estimator_overrides=dict(estimator_overrides or {}))
+                   estimator_overrides=dict(estimator_overrides or {}),
+                   estimator_scales=scales)
             for name in names for seed in seeds]
     return run_all(work, processes=jobs, progress=progress)
 
@@ -246,22 +259,28 @@ def main(argv=None) -> int:
     parser.add_argument("--estimator", action="append", default=[], metavar="FIELD=VALUE",
                         help="set an estimator setting (SI) in every scenario, e.g. "
                              "q_contact_position=0; repeatable")
+    parser.add_argument("--k", type=float, default=None,
+                        help="every model σ at K times its first estimate and Q at K² (the "
+                             "calibration's knob), in place of CALIBRATED_K")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
     try:
         overrides = estimator_overrides(args.estimator, names, "evaluate")
+        if args.k is not None:
+            calibration_scales(args.k)
         seeds = parse_seeds(args.seeds)
     except ValueError as error:
         parser.error(str(error))
     summaries = evaluate(names, seeds, period=args.period, jobs=args.jobs,
                          log_dir=args.log_dir, exact_start=args.exact_start,
-                         contact_model=args.contact_model, estimator_overrides=overrides)
+                         contact_model=args.contact_model, estimator_overrides=overrides,
+                         k=args.k)
     table = median_table(summaries)
     start = ("from the true initial pose (no vision error), so no tracking is how far the "
              "object moves" if args.exact_start else "from a seeded vision error")
-    settings = "".join(f", estimator {field} = {value}" for field, value in overrides.items())
     print(f"Medians over seeds {args.seeds}, {start}{simulated_with(args.contact_model)}"
-          f"{settings}; orientation of symmetric objects is the tilt.")
+          f"{estimator_settings(overrides, args.k)}; orientation of symmetric objects is the "
+          "tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")

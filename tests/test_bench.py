@@ -250,7 +250,7 @@ def test_a_bench_of_other_estimator_settings_runs_them_everywhere_and_says_so(tm
         bench.main(["--calibrate", "--k", "5"])
     with pytest.raises(ValueError, match="detection_torque"):
         bench.main(["--estimator", "detection_torque=sideways"])
-    with pytest.raises(ValueError, match="--k must be positive"):
+    with pytest.raises(ValueError, match="knob k must be positive"):
         bench.main(["--k", "0"])
 
 

@@ -132,3 +132,20 @@ def test_an_unusable_estimator_override_fails_before_any_run(capsys, setting, me
         main(["--scenarios", "power_grasp", "--estimator", setting])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_calibration_knob_reaches_every_run_and_a_bad_one_fails_before_any(monkeypatch,
+                                                                             capsys):
+    import drake_inhand.evaluate as evaluate_module
+    from drake_inhand.bench_cases import calibration_scales
+    from drake_inhand.estimator_config import CALIBRATED_K
+
+    jobs = []
+    monkeypatch.setattr(evaluate_module, "run_all", lambda work, **_: jobs.extend(work) or [])
+    evaluate_module.evaluate(["power_grasp"], [0, 1], k=8.0)
+    assert [job.estimator_scales for job in jobs] == [calibration_scales(8.0)] * 2
+    assert calibration_scales(8.0)["sigma_tau_model"] == pytest.approx(8.0 / CALIBRATED_K)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--scenarios", "power_grasp", "--k", "0"])
+    assert exit_info.value.code == 2
+    assert "knob k must be positive" in capsys.readouterr().err
