@@ -1,6 +1,7 @@
 """Contact detection and loss, eqs. (21)–(25): the force a link would carry, the weight
 ``w = f / sqrt(d)``, the hysteresis that keeps contacts from chattering, and the torque that
-held contacts leave unexplained (compiled, numba).
+held contacts leave unexplained. The force and the unexplained torque run every step, so
+they are compiled (numba) loops.
 
 Frames: P palm; monogram names (``p_PCf``: finger contact point Cf in P). All SI.
 """
