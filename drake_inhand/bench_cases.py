@@ -32,8 +32,8 @@ CALIBRATED_DENSITIES = ("q_translation", "q_rotation", "q_contact_position", "q_
 
 def calibration_scales(k: float) -> dict:
     """EstimatorConfig field -> factor on its default for the calibration's knob k."""
-    if not k > 0:
-        raise ValueError(f"the calibration's knob k must be positive, got {k:g}")
+    if not 0 < k < float("inf"):
+        raise ValueError(f"the calibration's knob k must be positive and finite, got {k:g}")
     factor = k / CALIBRATED_K
     return {field: factor for field in CALIBRATED_SIGMAS} | {
         field: factor * factor for field in CALIBRATED_DENSITIES}

@@ -250,8 +250,9 @@ def test_a_bench_of_other_estimator_settings_runs_them_everywhere_and_says_so(tm
         bench.main(["--calibrate", "--k", "5"])
     with pytest.raises(ValueError, match="detection_torque"):
         bench.main(["--estimator", "detection_torque=sideways"])
-    with pytest.raises(ValueError, match="knob k must be positive"):
-        bench.main(["--k", "0"])
+    for knob in ("0", "inf", "nan"):
+        with pytest.raises(ValueError, match="knob k must be positive and finite"):
+            bench.main(["--k", knob])
 
 
 def test_the_calibration_knob_scales_every_calibrated_field_from_the_default():
