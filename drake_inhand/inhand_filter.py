@@ -341,8 +341,8 @@ class InHandFilter:
             if state.kinematics_prev is not None and state.kinematics_prev[0] == links:
                 _, positions, J = state.kinematics_prev
             else:
+                # Finger points only: the step places the object after the prediction.
                 self.model.set_configuration(state.q_prev)
-                self.model.place_object(state.R_PO, state.p_PO)
                 positions, J = self.model.finger_points(
                     list(links), np.array([c.p_LCf for c in state.contacts]))
             displacement = self.joint_displacement(state, q, v, dt)
