@@ -24,7 +24,9 @@ from drake_inhand.joint_readings import screen_readings
 from drake_inhand.model_plant import EstimatorModel
 from drake_inhand.se3 import exp_so3, renormalize
 
-# Contacts whose surface position moved less than this (m) keep their anchor.
+# A contact's anchor moves within its chart (its tangent plane at the last surface query) until
+# its moves since that query add up to this (m); then the surface is queried again. Off a
+# surface of curvature radius r the anchor stays within REANCHOR_DISTANCE² / 2r.
 REANCHOR_DISTANCE = 1e-4
 # How far (m) off the surface a flat link's anchor is queried from (a sphere's from its centre):
 # a point on an edge projects onto either face, and the normal flipped between them each step.
@@ -55,6 +57,8 @@ class Contact:
     p_PCf: np.ndarray = dc.field(default_factory=lambda: np.full(3, np.nan))
     # A flat link's signed-distance normal at the last measurement, in O: re-anchoring's.
     n_O_pair: np.ndarray | None = None
+    # Length (m) of the anchor's moves within its chart since the surface was last queried.
+    chart_travel: float = 0.0
 
 
 @dc.dataclass(frozen=True)
@@ -535,9 +539,15 @@ class InHandFilter:
             for contact, force in zip(state.contacts, blocks[:, 2].tolist(), strict=True):
                 contact.force = max(contact.force + force, 0.0)
         steps = (gm.stacked(contacts, "T_O") @ blocks[:, :2, None])[:, :, 0]
-        # Below REANCHOR_DISTANCE the chart at the old anchor is as good as a new one.
-        for i in np.flatnonzero(np.einsum("ki,ki->k", steps, steps) > REANCHOR_DISTANCE**2):
-            self.reanchor(state, i, state.contacts[i].p_OCo + steps[i])
+        # The correction of ξ is the anchor's: it moves, and ξ ← 0 (dropped, the mean would
+        # disagree with P). A short move stays in the chart, which saves the surface query.
+        travel = np.sqrt(np.einsum("ki,ki->k", steps, steps))
+        for i, contact in enumerate(state.contacts):
+            if contact.chart_travel + travel[i] <= REANCHOR_DISTANCE:
+                contact.p_OCo = contact.p_OCo + steps[i]
+                contact.chart_travel += travel[i]
+            elif not self.reanchor(state, i, contact.p_OCo + steps[i]):
+                contact.p_OCo = contact.p_OCo + steps[i]  # no surface there: the chart's point
 
     def reanchor(self, state: FilterState, i: int, p_OQ: np.ndarray) -> bool:
         """Contact i: s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by
@@ -555,6 +565,7 @@ class InHandFilter:
             return False
         T_old = contact.T_O
         contact.p_OCo = state.R_PO.T @ (surface.p_PN - state.p_PO)
+        contact.chart_travel = 0.0
         if sphere is not None:
             contact.n_O = state.R_PO.T @ surface.n_P
         elif contact.n_O_pair is not None:

@@ -350,6 +350,39 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
 
 
+def test_every_correction_of_a_contact_position_moves_its_anchor():
+    """The update's correction of ξ is absorbed into the anchor, ξ ← 0. Corrections shorter
+    than REANCHOR_DISTANCE once were dropped, to save the surface query: at a 1 ms period
+    that was nearly all of them, while P took them as made. They move the anchor within its
+    chart, and the surface is queried once the moves add up."""
+    from drake_inhand import ekf
+    from drake_inhand import grasp_models as gm
+    from drake_inhand.inhand_filter import REANCHOR_DISTANCE, Contact
+
+    _, scenario = load_scenario("inhand_rotation")
+    model = EstimatorModel(scenario)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
+    model.set_configuration(np.zeros(model.num_joints), state.X_PO)
+    tip = min(model.link_spheres)
+    # On the handle's top face (z_O = 0.011 m), away from its edges.
+    start, n_O = np.array([-0.05, 0.0, 0.011]), np.array([0.0, 0.0, 1.0])
+    contact = Contact(link=tip, p_OCo=start.copy(), n_O=n_O, T_O=gm.tangent_basis(n_O),
+                      p_LCf=np.zeros(3), force=1.0)
+    state.contacts.append(contact)
+    state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
+                                     np.eye(filter_.block))
+    step = 0.3 * REANCHOR_DISTANCE
+    delta = np.zeros(state.P.shape[0])
+    delta[6] = step
+    direction = contact.T_O[:, 0].copy()
+    for k in range(1, 11):
+        filter_.apply_correction(state, delta, filter_.kinematics(state))
+        np.testing.assert_allclose(contact.p_OCo, start + k * step * direction, atol=1e-12)
+        np.testing.assert_allclose(contact.n_O, n_O, atol=1e-12)
+    assert contact.chart_travel < REANCHOR_DISTANCE
+
+
 def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     """The thumb's flat distal link lies on the handle's bottom face, across its edge. The
     point query from off the surface gives an edge the normal towards the query, which each
