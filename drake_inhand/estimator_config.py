@@ -12,7 +12,7 @@ POSITION_MODELS = ("cartesian", "at_measurement")
 # `drake-inhand bench --calibrate` on seeds the results do not use: the smallest factor at
 # which the truth lies inside the 3σ bands at ≥ 97 % of the steps in every scenario
 # (README, "Calibration of Q and R"). The first estimates were over-confident.
-CALIBRATED_K = 4.0
+CALIBRATED_K = 3.0
 
 
 @dc.dataclass
