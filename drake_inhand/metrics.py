@@ -198,16 +198,25 @@ def contact_scores(truth: np.ndarray, estimate: np.ndarray) -> dict:
     return {"contact_precision": precision, "contact_recall": recall, "contact_f1": f1}
 
 
+def false_contacts(truth: np.ndarray, estimate: np.ndarray, link_names) -> dict:
+    """Link name -> share of the steps at which the estimate holds a contact on that link
+    while the truth has none (the links that cost precision; links without any left out)."""
+    shares = np.mean(estimate & ~truth, axis=0)
+    return {name: float(share)
+            for name, share in zip(link_names, shares, strict=True) if share > 0}
+
+
 def estimator_metrics(estimate_t, X_PO_est, P_pose, in_contact_est, step_times,
                       counters: dict, *, truth_t=None, X_PO_true=None, in_contact_true=None,
-                      X_PO_init=None, axis_O=None, scored_links=None) -> dict:
+                      X_PO_init=None, axis_O=None, scored_links=None, link_names=None) -> dict:
     """Everything the summary reports about the estimator, errors in mm and degrees.
 
     ``estimate_t`` holds the time of the measurement each estimate used; truth (at
     ``truth_t``, on the same clock) is taken at that instant. Without ``X_PO_true`` the error
     and NEES keys are left out, without ``in_contact_true`` the contact scores: a real log
     has no truth to score against. ``scored_links`` (bool over links) selects the links that
-    contact detection is scored on (links the joints can feel).
+    contact detection is scored on (links the joints can feel); with ``link_names`` the
+    summary also names the scored links held without a true contact (``false_contacts``).
     """
     summary = {
         "step_time_ms_median": 1e3 * float(np.median(step_times)),
@@ -226,7 +235,11 @@ def estimator_metrics(estimate_t, X_PO_est, P_pose, in_contact_est, step_times,
     if in_contact_true is not None:
         links = (np.ones(in_contact_true.shape[1], bool) if scored_links is None
                  else np.asarray(scored_links))
-        summary |= contact_scores(in_contact_true[index][:, links], in_contact_est[:, links])
+        truth, estimate = in_contact_true[index][:, links], in_contact_est[:, links]
+        summary |= contact_scores(truth, estimate)
+        if link_names is not None:
+            summary["false_contacts"] = false_contacts(
+                truth, estimate, [name for name, on in zip(link_names, links, strict=True) if on])
     return summary
 
 

@@ -130,6 +130,7 @@ class EstimateLog:
     force_sigmas: np.ndarray  # (N, L) its 1σ (N)
     diagnostics: dict  # name -> (N,)
     link_is_felt: list
+    link_names: list
 
     @classmethod
     def from_loggers(cls, loggers, context, estimator) -> EstimateLog:
@@ -156,7 +157,8 @@ class EstimateLog:
                    forces=data["contact_forces"][rows],
                    force_sigmas=data["contact_force_sigmas"][rows],
                    diagnostics={k: v[rows] for k, v in diagnostics.items()},
-                   link_is_felt=list(estimator.link_is_felt))
+                   link_is_felt=list(estimator.link_is_felt),
+                   link_names=list(estimator.link_names))
 
     def summary(self, log, symmetry_axis_O, start_time: float = 0.0) -> dict:
         """The estimator keys of a run's summary against ``log`` (a NativeLog or JointLog);
@@ -168,7 +170,7 @@ class EstimateLog:
             self.t, self.X_PO, self.P_pose, self.in_contact, self.diagnostics["step_time_s"],
             last, truth_t=log.t - start_time, X_PO_true=log.X_PO_true,
             in_contact_true=log.in_contact, X_PO_init=log.X_PO_init, axis_O=symmetry_axis_O,
-            scored_links=np.array(self.link_is_felt))
+            scored_links=np.array(self.link_is_felt), link_names=self.link_names)
 
 
 def progress_bar(duration: float, name: str, enabled: bool, unit: str = "sim s"):

@@ -125,3 +125,19 @@ def test_object_frame_errors_name_the_object_axis_that_is_off():
     np.testing.assert_allclose(out["rotation_sigma_O_deg"][0], 10.0, rtol=0.01)
     np.testing.assert_allclose(out["position_sigma_O_mm"][1], 3.0, rtol=0.01)
     assert max(out["rotation_sigma_O_deg"][1:]) < 0.1 and out["position_sigma_O_mm"][0] < 0.2
+
+
+def test_false_contacts_name_the_scored_links_held_without_a_true_contact():
+    # Links a, b, c over four steps: a true and held; b held at 3 steps, true at 1; c (not
+    # felt, so not scored) held throughout with no true contact.
+    truth = np.array([[1, 1, 0], [1, 0, 0], [1, 0, 0], [1, 0, 0]], bool)
+    estimate = np.array([[1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 0, 1]], bool)
+    assert metrics.false_contacts(truth, estimate, ["a", "b", "c"]) == {"b": 0.5, "c": 1.0}
+    t = np.arange(4) * 0.05
+    X = np.tile(np.eye(4), (4, 1, 1))
+    summary = metrics.estimator_metrics(
+        t, X, np.tile(np.eye(6), (4, 1, 1)), estimate, np.full(4, 1e-3), {}, truth_t=t,
+        in_contact_true=truth, scored_links=np.array([True, True, False]),
+        link_names=["a", "b", "c"])
+    assert summary["false_contacts"] == {"b": 0.5}
+    assert summary["contact_precision"] == pytest.approx(5 / 7)
