@@ -226,6 +226,32 @@ def format_axes_table(table: dict) -> str:
     return "\n".join(lines)
 
 
+# A link counts as held without a true contact in a run above this share of its steps (a
+# step or two around a true touch is timing, not a false contact).
+FALSE_CONTACT_SHARE = 0.02
+
+
+def format_false_contacts(summaries: list) -> str:
+    """Per scenario, the links held while the simulator has them not touching
+    (``false_contacts`` of each run): in how many runs, and the range of the share of the
+    run's steps, for the runs above FALSE_CONTACT_SHARE."""
+    lines = ["| scenario | links held without a true contact: runs (share of the steps) |",
+             "|---|---|"]
+    for name in dict.fromkeys(s["scenario"] for s in summaries):
+        runs = [s["estimator"] for s in summaries if s["scenario"] == name]
+        if not all("false_contacts" in r for r in runs):
+            continue
+        shares = {}
+        for run in runs:
+            for link, share in run["false_contacts"].items():
+                if share > FALSE_CONTACT_SHARE:
+                    shares.setdefault(link, []).append(share)
+        cells = [f"{link} {len(v)}/{len(runs)} ({100 * min(v):.0f}–{100 * max(v):.0f} %)"
+                 for link, v in sorted(shares.items(), key=lambda item: -len(item[1]))]
+        lines.append(f"| {name} | {', '.join(cells) or 'none'} |")
+    return "\n".join(lines)
+
+
 def format_table(table: dict) -> str:
     def pair(mm, deg):
         return "—" if mm is None else f"{mm:.1f} mm, {deg:.1f}°"
@@ -285,6 +311,9 @@ def main(argv=None) -> int:
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
           " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")
     print(format_axes_table(table))
+    print(f"\nContacts held where the simulator has none, in more than "
+          f"{100 * FALSE_CONTACT_SHARE:.0f} % of a run's steps:")
+    print(format_false_contacts(summaries))
     if args.json:
         write_medians_and_runs(args.json, table, summaries)
     return 0

@@ -7,6 +7,7 @@ from drake_inhand.evaluate import (
     RunJob,
     evaluate,
     format_axes_table,
+    format_false_contacts,
     format_table,
     main,
     median_table,
@@ -67,6 +68,21 @@ def test_the_axes_table_shows_per_axis_medians_of_the_error_sizes():
     text = format_axes_table(table)
     assert "| fingertip_grasp | 9.0 (20.0), 1.0 (5.0), 2.0 (4.0) ° | 3.0, 2.0, 1.0 ° " in text
     assert "power_grasp" not in text
+
+
+def test_false_contacts_are_listed_per_link_with_their_runs_and_shares():
+    runs = [fake_run("inhand_rotation", seed, 5.0) for seed in range(3)]
+    runs[0]["estimator"]["false_contacts"] = {"link_3.0": 0.55, "link_15.0": 0.01}
+    runs[1]["estimator"]["false_contacts"] = {"link_3.0": 0.87, "link_14.0": 0.22}
+    runs[2]["estimator"]["false_contacts"] = {}
+    clean = [fake_run("power_grasp", 0, 2.0)]
+    clean[0]["estimator"]["false_contacts"] = {"link_6.0": 0.02}
+    text = format_false_contacts(runs + clean + [fake_run("fingertip_grasp", 0, 4.0)])
+    # link_15.0's one step and link_6.0 at the threshold are timing; a run without the key
+    # (an older summary) leaves its scenario out.
+    assert "| inhand_rotation | link_3.0 2/3 (55–87 %), link_14.0 1/3 (22–22 %) |" in text
+    assert "| power_grasp | none |" in text
+    assert "fingertip_grasp" not in text
 
 
 def test_an_exact_start_begins_at_the_true_pose_and_a_seeded_one_does_not():
