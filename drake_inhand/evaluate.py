@@ -173,12 +173,18 @@ def evaluate(names, seeds, *, period=None, jobs=None, log_dir=None, progress=Tru
     return run_all(work, processes=jobs, progress=progress)
 
 
+def estimator_runs(summaries: list) -> dict:
+    """Scenario -> the ``estimator`` summaries of its runs, in the order they came."""
+    runs = {}
+    for summary in summaries:
+        runs.setdefault(summary["scenario"], []).append(summary["estimator"])
+    return runs
+
+
 def median_table(summaries: list) -> dict:
     """Per scenario: medians over seeds of the final errors, EKF and no tracking."""
     table = {}
-    for name in dict.fromkeys(s["scenario"] for s in summaries):
-        runs = [s["estimator"] for s in summaries if s["scenario"] == name]
-
+    for name, runs in estimator_runs(summaries).items():
         def median(key, runs=runs):
             return float(np.median([r[key] for r in runs]))
 
@@ -237,8 +243,7 @@ def format_false_contacts(summaries: list) -> str:
     run's steps, for the runs above FALSE_CONTACT_SHARE."""
     lines = ["| scenario | links held without a true contact: runs (share of the steps) |",
              "|---|---|"]
-    for name in dict.fromkeys(s["scenario"] for s in summaries):
-        runs = [s["estimator"] for s in summaries if s["scenario"] == name]
+    for name, runs in estimator_runs(summaries).items():
         if not all("false_contacts" in r for r in runs):
             continue
         shares = {}
