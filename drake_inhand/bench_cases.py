@@ -26,7 +26,7 @@ FAULT_CASES = {
 # process noise density (Q, a variance rate) to k² times: one knob for how much the models
 # are trusted. The defaults are the first estimates times CALIBRATED_K.
 CALIBRATED_SIGMAS = ("sigma_q_model", "sigma_tau_model", "sigma_contact_position",
-                     "sigma_flat_contact_normal")
+                     "sigma_flat_contact_normal", "sigma_edge_alignment")
 CALIBRATED_DENSITIES = ("q_translation", "q_rotation", "q_contact_position", "q_force")
 
 

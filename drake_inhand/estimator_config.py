@@ -101,6 +101,12 @@ class EstimatorConfig:
     # ... and of a flat link face's gap to the object along the contact normal (m): where
     # on the face it touches is not measured.
     sigma_flat_contact_normal: float = 0.003 * CALIBRATED_K
+    # A box link's edge on a flat face of a box object is held level with it (one row per
+    # box axis the estimate has within edge_alignment_max_angle (rad) of the face;
+    # edge_alignment.py), with this model error (rad).
+    edge_alignment: bool = True
+    edge_alignment_max_angle: float = math.radians(10.0)
+    sigma_edge_alignment: float = 0.005 * CALIBRATED_K
     # NIS gate probability of the χ² test; 0 turns the gate off.
     gate_probability: float = 0.9999
     # After this many gated steps in a row the measurement is taken with an inflated R.
@@ -125,7 +131,8 @@ class EstimatorConfig:
         for field in ("q_translation", "q_rotation", "q_translation_without_contact",
                       "q_rotation_without_contact", "q_contact_position", "q_force",
                       "sigma_q_model", "sigma_tau_model", "sigma_contact_position",
-                      "sigma_flat_contact_normal", "d_floor", "rotation_damping_length",
+                      "sigma_flat_contact_normal", "sigma_edge_alignment", "d_floor",
+                      "rotation_damping_length",
                       "release_delay", "release_torque", "f_min", "detection_distance"):
             require(getattr(self, field) >= 0, field, "must be non-negative")
         for field in ("initial_sigma_contact_position", "initial_sigma_force"):
@@ -139,6 +146,9 @@ class EstimatorConfig:
         require(self.friction_coefficient >= 0, "friction_coefficient", "must be non-negative")
         require(self.position_model in POSITION_MODELS, "position_model",
                 f"must be one of {POSITION_MODELS}, got '{self.position_model}'")
+        require(0 < self.edge_alignment_max_angle < math.pi / 4, "edge_alignment_max_angle",
+                f"must be in (0, π/4) rad (a box's axes are π/2 apart), got "
+                f"{self.edge_alignment_max_angle}")
         require(0 <= self.gate_probability < 1, "gate_probability", "must be in [0, 1)")
         require(self.max_consecutive_rejections >= 1, "max_consecutive_rejections",
                 "must be at least 1")

@@ -116,6 +116,11 @@ class HandKinematics:
         R, p, _, _ = self._at_q()
         return R[self._link_rows], p[self._link_rows]
 
+    def angular_jacobian(self, link: int) -> np.ndarray:
+        """(3, m) J_ω of link ``link`` in P: ω_PL = J_ω q̇, the axes of the joints that move it."""
+        axes = self._at_q()[2]
+        return axes.T * self._moves[link]
+
     def gravity_torques(self, g_P: np.ndarray) -> np.ndarray:
         """τ_g (m,): the joint torques of the weights in gravity g_P (m/s², in P), Drake's
         sign (the generalised force gravity applies): τ_k = Σ_b m_b g · (a_k × (p_b − o_k))."""

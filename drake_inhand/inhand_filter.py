@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from threadpoolctl import ThreadpoolController
 
 from drake_inhand import contact_detection as cd
-from drake_inhand import ekf, measurement_kernel, motion_kernel
+from drake_inhand import edge_alignment, ekf, measurement_kernel, motion_kernel
 from drake_inhand import grasp_models as gm
 from drake_inhand.estimator_config import EstimatorConfig
 from drake_inhand.joint_readings import screen_readings
@@ -218,6 +218,9 @@ class InHandFilter:
         # Detection's kernels, compiled now too.
         cd.unexplained_torque(np.zeros(1), np.ones((1, 3, 1)), np.ones((1, 3, 1)))
         cd.normal_force_from_torque(np.ones((1, 3, 1)), np.ones((1, 3)), np.zeros(1))
+        # The box links whose edges can lie level on the object's flat faces.
+        self._edge_links = (frozenset(model.link_boxes) if config.edge_alignment
+                            and model.object_faces_flat else frozenset())
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -423,9 +426,19 @@ class InHandFilter:
     def measurement(self, state: FilterState, tau_ext: np.ndarray, contacts, J: np.ndarray,
                     rows: np.ndarray):
         """ν, H and R of the update: the contact positions (9) stacked on the torques of the
-        joints ``rows`` (12)–(13). The default models run compiled (``measurement_kernel``);
-        with ``compiled_update: false``, and with every other model, numpy builds them."""
+        joints ``rows`` (12)–(13), then the box links' level edges (``edge_alignment``). The
+        default models run compiled (``measurement_kernel``); with ``compiled_update:
+        false``, and with every other model, numpy builds them."""
         sphere = np.array([c.link in self.model.link_spheres for c in state.contacts])
+        measured = self.contact_measurement(state, tau_ext, contacts, J, rows, sphere)
+        edges = self.edge_rows(state, J)
+        if edges is None:
+            return measured
+        return self.with_edge_rows(state, measured, edges, contacts, rows, sphere)
+
+    def contact_measurement(self, state: FilterState, tau_ext: np.ndarray, contacts,
+                            J: np.ndarray, rows: np.ndarray, sphere: np.ndarray):
+        """ν, H and R of the contact positions and the torques (``measurement``)."""
         if self.compiled:
             config = self.config
             gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
@@ -450,6 +463,58 @@ class InHandFilter:
         R[: len(nu_p), : len(nu_p)] = R_p
         R[len(nu_p):, len(nu_p):] = self.r_tau * np.eye(len(rows))
         return innovation, H, R
+
+    def edge_rows(self, state: FilterState, J: np.ndarray):
+        """The level-edge rows of the box links' contacts (``edge_alignment``): h (r,),
+        ∂h/∂δθ (r, 3) and ∂h/∂q (r, m), or None where there are none. J (3n, m): the
+        contacts' stacked Jacobians.
+
+        Only a finger's one contact gets them: the torques cannot tell a fingertip's force
+        from its distal link's, and detection adds both where both come near the object."""
+        chains = np.abs(J.reshape(len(state.contacts), 3, -1)).sum(axis=1) > 0.0
+        rows = []
+        for i, contact in enumerate(state.contacts):
+            if contact.link not in self._edge_links:
+                continue
+            if np.count_nonzero((chains & chains[i]).any(axis=1)) > 1:
+                continue  # another contact on the same finger
+            n_O = edge_alignment.face_normal(contact.n_O, self.model.object_face_normals)
+            if n_O is None:
+                continue  # on an edge of the object: no face to lie level on
+            U_PG = self.model.R_PL(contact.link) @ self.model.link_boxes[contact.link]
+            axes = edge_alignment.level_axes(U_PG, state.R_PO @ n_O,
+                                             self.config.edge_alignment_max_angle)
+            if len(axes):
+                rows.append(edge_alignment.alignment_rows(
+                    state.R_PO, n_O, axes, self.model.angular_jacobian(contact.link)))
+        if not rows:
+            return None
+        return tuple(np.concatenate(parts) for parts in zip(*rows, strict=True))
+
+    def with_edge_rows(self, state: FilterState, measured, edges, contacts, rows: np.ndarray,
+                       sphere: np.ndarray):
+        """ν, H, R of ``measured`` with the level-edge rows appended (ν = −h). Their
+        joint-angle noise moves the contact position rows of the same fingers too: R keeps
+        that correlation (J_q Σ_q J_posᵀ)."""
+        innovation, H, R = measured
+        h, H_theta, J_q = edges
+        if self.config.position_model == "cartesian":
+            normals, _ = surface_at_pose(state, contacts)
+            J_points = gm.stacked(contacts, "J_PCf")
+            J_pos = np.vstack([J_points[i] if sphere[i] else normals[i] @ J_points[i][None]
+                               for i in range(len(sphere))])
+        else:  # joint-space rows, one per joint of ``rows``
+            J_pos = np.eye(self.model.num_joints)[rows]
+        k, r, k_p = len(innovation), len(h), len(J_pos)
+        H_edges = np.zeros((r, H.shape[1]))
+        H_edges[:, 3:6] = H_theta
+        R_all = np.zeros((k + r, k + r))
+        R_all[:k, :k] = R
+        R_all[k:, k:] = self.r_q * J_q @ J_q.T + np.eye(r) * (
+            self.model_error_scale * self.config.sigma_edge_alignment**2)
+        R_all[k:, :k_p] = self.r_q * J_q @ J_pos.T
+        R_all[:k_p, k:] = R_all[k:, :k_p].T
+        return np.concatenate([innovation, -h]), np.vstack([H, H_edges]), R_all
 
     def flat_gaps(self, state: FilterState, contacts, sphere: np.ndarray):
         """(n,) each flat-link contact's gap along its normal, and (n, 3) the object's witness

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Sphere
+from pydrake.geometry import Box, CollisionFilterDeclaration, GeometrySet, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -114,6 +114,20 @@ class EstimatorModel:
             if isinstance(shape, Sphere):
                 self.link_spheres[i] = (self._X_BG[geometries[0]].translation().copy(),
                                         shape.radius())
+        # Links whose only collision shape is a box: the box's axes in L (its columns), R_LG.
+        self.link_boxes: dict[int, np.ndarray] = {}
+        for i, body in enumerate(links):
+            geometries = plant.GetCollisionGeometriesForBody(body)
+            if len(geometries) == 1 and isinstance(inspector.GetShape(geometries[0]), Box):
+                self.link_boxes[i] = self._R_BG[geometries[0]][0].copy()
+        # Every face of a box is flat: where the object is made of boxes, a box link's edge
+        # can lie on a face (``edge_alignment``).
+        self.object_faces_flat = all(isinstance(inspector.GetShape(g), Box)
+                                     for g in self._object_geometry_order)
+        # ... and the outward normals of those faces, in O (F, 3), each once.
+        normals = [sign * self._R_BG[g][0][:, a] for g in self._object_geometry_order
+                   for a in range(3) for sign in (1.0, -1.0)] if self.object_faces_flat else []
+        self.object_face_normals = np.unique(np.round(np.reshape(normals, (-1, 3)), 12), axis=0)
         self._context = self._diagram.CreateDefaultContext()
         self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
         scene_graph_context = scene_graph.GetMyMutableContextFromRoot(self._context)
@@ -200,6 +214,10 @@ class EstimatorModel:
     def R_PL(self, link: int) -> np.ndarray:
         """(3, 3) orientation of a link's body frame L in P at the current configuration."""
         return self._kinematics.R_PL(link)
+
+    def angular_jacobian(self, link: int) -> np.ndarray:
+        """(3, m) the link's angular velocity Jacobian in P at the current configuration."""
+        return self._kinematics.angular_jacobian(link)
 
     def finger_points(self, links: list[int], p_LC: np.ndarray):
         """Positions (n, 3) in P and stacked translational Jacobians (3n, m) of link points

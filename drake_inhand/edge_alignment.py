@@ -1,0 +1,52 @@
+"""A box link's edge lying on a flat object face: the rows that hold it level.
+
+A fingertip sphere touches at a point, and its three position rows fix where. A box link
+touches a flat face along an edge (or over a face): its gap row says how far the link is from
+the face, but not that the edge lies on it. Pressed onto the face, the edge levels with it
+(the object turns until it does), and the simulator's brush grasps hold the thumb's distal
+link level to within 0.4° while its other axes stand 21° or more off the face. So each axis
+u of the link's box that the estimate has within ``max_angle`` of the face plane gives one
+row: ``h = n_Pᵀ u_P = 0``, n_P the outward normal of the face the contact lies on.
+
+Jacobians, with R_PO ← exp(δθ) R_PO and the link turning at ω = J_ω q̇: ``∂h/∂δθ = (n × u)ᵀ``
+and ``∂h/∂q = (u × n)ᵀ J_ω``. The face is flat, so its normal does not move with ξ.
+
+Frames: P palm, O object, L the link, G its box (``U_PG``'s columns are the box's axes in P).
+All SI; angles in radians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+# A contact normal within this angle (rad) of a face's normal is that face's: with the estimate
+# penetrating the object, the signed distance's normal leans off the face by several degrees;
+# at an edge it lies between two faces, 45° from each.
+FACE_ANGLE = np.radians(20.0)
+
+
+def face_normal(n_O: np.ndarray, face_normals_O: np.ndarray) -> np.ndarray | None:
+    """The face normal (3,) of ``face_normals_O`` (F, 3) within FACE_ANGLE of the contact
+    normal n_O (3,), or None for a contact on an edge or a corner."""
+    cosines = face_normals_O @ n_O
+    best = int(np.argmax(cosines))
+    return face_normals_O[best] if cosines[best] > np.cos(FACE_ANGLE) else None
+
+
+def level_axes(U_PG: np.ndarray, n_P: np.ndarray, max_angle: float) -> np.ndarray:
+    """(r, 3) the box axes (columns of U_PG (3, 3)) within ``max_angle`` (rad) of the plane
+    normal to n_P (3,): r = 1 for an edge on the face, 2 for the box lying face-on."""
+    sines = np.abs(n_P @ U_PG)
+    return U_PG[:, sines < np.sin(max_angle)].T
+
+
+def alignment_rows(R_PO: np.ndarray, n_O: np.ndarray, u_P: np.ndarray, J_omega: np.ndarray):
+    """h (r,), ∂h/∂δθ (r, 3) and ∂h/∂q (r, m) of r level axes u_P (r, 3) of one link on the
+    face of outward normal n_O (3,) in O, the link's angular Jacobian J_omega (3, m) in P."""
+    n_P = R_PO @ n_O
+    u_P = np.asarray(u_P, dtype=float).reshape(-1, 3)
+    h = u_P @ n_P
+    H_theta = np.cross(n_P, u_P)
+    J_q = -H_theta @ J_omega
+    return h, H_theta, J_q
