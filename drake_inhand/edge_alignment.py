@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 # A contact normal within this angle (rad) of a face's normal is that face's: with the estimate
 # penetrating the object, the signed distance's normal leans off the face by several degrees;
 # at an edge it lies between two faces, 45° from each.

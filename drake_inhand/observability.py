@@ -6,7 +6,9 @@ normal: moving the object by the error δ = [δp, δθ] (the filter's, in P: p �
 R ← exp(δθ) R) moves the contact point c by δp + δθ × (c − p), and the gap changes by
 nᵀδc = nᵀδp + ((c − p) × n)ᵀδθ. A pose direction that no contact's row sees (sliding a
 brush along its flat faces, rolling it about the edge its fingertips rest on) keeps the
-vision estimate's uncertainty, whatever a filter does.
+vision estimate's uncertainty, whatever a filter does. A box link's edge lying level on a flat
+face (``edge_alignment``) adds what the filter's level-edge rows see: h = nᵀu changes by
+(n × u)ᵀδθ.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import dataclasses as dc
 
 import numpy as np
 
+from drake_inhand import edge_alignment
 from drake_inhand.estimator_config import CALIBRATED_K, EstimatorConfig
 
 
@@ -69,24 +72,54 @@ class ContactSnapshot:
     c_P: np.ndarray  # (k, 3) contact points on the object
     n_P: np.ndarray  # (k, 3) outward normals
     J_n: np.ndarray  # (k, m) nᵀ J of the finger point: joints to gap
+    # The level edges of box links (edge_alignment): (r, 6) d(h)/dδ and (r, m) d(h)/dq.
+    level_rows: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 6)))
+    level_J_q: np.ndarray | None = None
 
 
-def true_contacts(model, q: np.ndarray, X_PO, links: list[int],
-                  max_distance: float = 0.005) -> ContactSnapshot:
+def true_contacts(model, q: np.ndarray, X_PO, links: list[int], max_distance: float = 0.005,
+                  config: EstimatorConfig | None = None) -> ContactSnapshot:
     """The contacts of ``links`` (model link indices the simulator has in contact) with the
     object at the joint angles q and the true pose X_PO (RigidTransform), from the model's
-    signed-distance query; a link further than ``max_distance`` (m) is left out."""
+    signed-distance query; a link further than ``max_distance`` (m) is left out. With a
+    ``config`` whose edge_alignment is on, the level edges the filter would measure too."""
     model.set_configuration(q, X_PO)
     wanted = set(links)
     found = [d for d in model.link_object_distances(max_distance) if d.link in wanted]
+    m = model.num_joints
     if not found:
-        return ContactSnapshot([], np.zeros((0, 3)), np.zeros((0, 3)),
-                               np.zeros((0, model.num_joints)))
+        return ContactSnapshot([], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, m)))
     _, J = model.finger_points([d.link for d in found], np.array([d.p_LCf for d in found]))
     n_P = np.array([d.n_P for d in found])
     J_n = np.einsum("ki,kim->km", n_P, J.reshape(len(found), 3, -1))
-    return ContactSnapshot([d.link for d in found], np.array([d.p_PCo for d in found]),
-                           n_P, J_n)
+    snapshot = ContactSnapshot([d.link for d in found], np.array([d.p_PCo for d in found]),
+                               n_P, J_n)
+    if config is not None and config.edge_alignment and model.object_faces_flat:
+        level_edges(model, snapshot, X_PO.rotation().matrix(), config.edge_alignment_max_angle)
+    return snapshot
+
+
+def level_edges(model, snapshot: ContactSnapshot, R_PO: np.ndarray, max_angle: float) -> None:
+    """The snapshot's level-edge rows, as the filter takes them: a box link that is its
+    finger's only contact, on a face of the object, with its box axes within ``max_angle``
+    of the face."""
+    chains = np.array([model.angular_jacobian(link).any(axis=0) for link in snapshot.links])
+    rows, J_q = [], []
+    for i, link in enumerate(snapshot.links):
+        if link not in model.link_boxes or np.count_nonzero((chains & chains[i]).any(axis=1)) > 1:
+            continue
+        n_O = edge_alignment.face_normal(R_PO.T @ snapshot.n_P[i], model.object_face_normals)
+        if n_O is None:
+            continue
+        U_PG = model.R_PL(link) @ model.link_boxes[link]
+        axes = edge_alignment.level_axes(U_PG, R_PO @ n_O, max_angle)
+        if len(axes):
+            _, H_theta, J = edge_alignment.alignment_rows(R_PO, n_O, axes,
+                                                           model.angular_jacobian(link))
+            rows.append(np.hstack([np.zeros((len(axes), 3)), H_theta]))
+            J_q.append(J)
+    if rows:
+        snapshot.level_rows, snapshot.level_J_q = np.vstack(rows), np.vstack(J_q)
 
 
 def one_look_sigmas(snapshot: ContactSnapshot, X_PO, P_prior: np.ndarray,
@@ -99,11 +132,16 @@ def one_look_sigmas(snapshot: ContactSnapshot, X_PO, P_prior: np.ndarray,
     information = (pose_information(contact_normal_rows(X_PO.translation(), snapshot.c_P,
                                                         snapshot.n_P), variances)
                    if snapshot.links else np.zeros((6, 6)))
+    if len(snapshot.level_rows):
+        level_variances = (config.sigma_edge_alignment / CALIBRATED_K) ** 2 + sigma_q**2 * (
+            np.einsum("rm,rm->r", snapshot.level_J_q, snapshot.level_J_q))
+        information = information + pose_information(snapshot.level_rows, level_variances)
     posterior = posterior_pose_covariance(P_prior, information)
     prior_p, prior_r = object_frame_sigmas(R_PO, P_prior)
     post_p, post_r = object_frame_sigmas(R_PO, posterior)
     return {
         "contacts": len(snapshot.links),
+        "level_edges": len(snapshot.level_rows),
         "prior_position_sigma_O_mm": (1e3 * prior_p).tolist(),
         "prior_rotation_sigma_O_deg": np.degrees(prior_r).tolist(),
         "one_look_position_sigma_O_mm": (1e3 * post_p).tolist(),

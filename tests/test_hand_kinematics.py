@@ -53,6 +53,11 @@ def test_points_and_jacobians_are_the_plants(model, seed):
         body = model._plant.GetBodyByName(model.link_names[link])
         R_drake = model._plant.EvalBodyPoseInWorld(model.plant_context(), body).rotation()
         np.testing.assert_allclose(model.R_PL(link), R_drake.matrix(), atol=1e-12)
+        J_omega = model._plant.CalcJacobianAngularVelocity(
+            model.plant_context(), JacobianWrtVariable.kV, body.body_frame(),
+            model._plant.world_frame(), model._plant.world_frame())
+        np.testing.assert_allclose(model.angular_jacobian(link),
+                                   J_omega[:, velocity_indices(model)], atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -60,18 +60,25 @@ def test_a_box_pinched_on_two_opposite_faces_is_observed_only_across_them():
 
 
 def test_the_brushs_long_axis_is_not_observed_in_the_fingertip_grasp():
-    run = bench.analyse(RunJob("fingertip_grasp", 0, duration=1.5))
-    assert run["contacts"] >= 3
-    assert len(run["contact_links"]) == run["contacts"]
-    removed = np.array(run["position_sigma_removed"] + run["rotation_sigma_removed"])
+    plain = bench.analyse(RunJob("fingertip_grasp", 0, duration=1.5,
+                                 estimator_overrides={"edge_alignment": False}))
+    assert plain["contacts"] >= 3 and plain["level_edges"] == 0
+    assert len(plain["contact_links"]) == plain["contacts"]
+    removed = np.array(plain["position_sigma_removed"] + plain["rotation_sigma_removed"])
     assert np.all((removed > -1e-9) & (removed < 1.0))
     # Every touched face is parallel to x_O: sliding along it and rolling about the edge
     # the fingertips rest on keep every contact. Across the handle the contacts hold it.
-    assert run["position_sigma_removed"][0] < bench.OBSERVED_SHARE
-    assert run["rotation_sigma_removed"][0] < bench.OBSERVED_SHARE
-    assert run["position_sigma_removed"][1] > 2 * bench.OBSERVED_SHARE
-    table = bench.medians([run])
+    assert plain["position_sigma_removed"][0] < bench.OBSERVED_SHARE
+    assert plain["rotation_sigma_removed"][0] < bench.OBSERVED_SHARE
+    assert plain["position_sigma_removed"][1] > 2 * bench.OBSERVED_SHARE
+    table = bench.medians([plain])
     assert "| fingertip_grasp | along x_O | 5.0 mm |" in bench.format_table(table)
+    # The thumb's distal link lies across the handle's bottom face with its long edge level:
+    # that edge sees the roll about x_O, and nothing else changes.
+    level = bench.analyse(RunJob("fingertip_grasp", 0, duration=1.5))
+    assert level["level_edges"] == 1
+    assert level["rotation_sigma_removed"][0] > 2 * bench.OBSERVED_SHARE
+    assert level["position_sigma_removed"][0] < bench.OBSERVED_SHARE
 
 
 def test_bad_seeds_are_refused_before_any_run():

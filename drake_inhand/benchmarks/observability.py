@@ -7,11 +7,12 @@ Each seeded run (as ``drake-inhand evaluate`` runs it) ends with the object wher
 simulator left it. At that instant the contacts the simulator reports are taken from the
 model's signed-distance query at the true pose, and each one's gap is given its physical
 error (the contact model's first estimate, before the calibration's factor, and the joint
-sensors' noise). Added to the vision prior, their information gives the 1σ left along and
-about each axis of O (drake_inhand/observability.py): what one look at the true contacts
-can tell. It is no bound on a filter, which also has the motion and many looks; but where
-the 1σ stays at the vision σ, no contact observes the direction at all, and a filter can
-only keep the vision estimate there.
+sensors' noise), as is each level edge of a box link (``edge_alignment``). Added to the
+vision prior, their information gives the 1σ left along and about each axis of O
+(drake_inhand/observability.py): what one look at the true contacts can tell. It is no bound
+on a filter, which also has the motion and many looks; but where the 1σ stays at the vision
+σ, no contact observes the direction at all, and a filter can only keep the vision estimate
+there.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 from drake_inhand.evaluate import (
     RunJob,
+    estimator_overrides,
     job_scenario,
     parse_seeds,
     run_all,
@@ -58,7 +60,8 @@ def analyse(job: RunJob) -> dict:
     touching = [model.link_names.index(name)
                 for name, on in zip(log.contact_link_names, log.in_contact[-1], strict=True) if on]
     X_PO = RigidTransform(log.X_PO_true[-1])
-    snapshot = true_contacts(model, log.q[-1][columns], X_PO, touching)
+    snapshot = true_contacts(model, log.q[-1][columns], X_PO, touching,
+                             config=scenario.estimator)
     look = one_look_sigmas(snapshot, X_PO, initial_pose_covariance(scenario),
                            scenario.estimator, scenario.sensor.sigma_q, model.link_spheres)
     estimator = result.summary()["estimator"]
@@ -109,15 +112,18 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", default="0-9")
     parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     parser.add_argument("--json", type=Path, default=None, help="write runs and medians")
+    parser.add_argument("--estimator", action="append", default=[], metavar="FIELD=VALUE",
+                        help="set an estimator setting in every scenario (e.g. "
+                        "edge_alignment=false); repeatable")
     args = parser.parse_args(argv)
     names = args.scenarios or scenario_names()
     try:
         seeds = parse_seeds(args.seeds)
-        for name in names:
-            job_scenario(RunJob(name, 0), name)
+        overrides = estimator_overrides(args.estimator, names, parser.prog)
     except ValueError as error:  # ScenarioError too
         parser.error(str(error))
-    runs = run_all([RunJob(name, seed) for name in names for seed in seeds],
+    runs = run_all([RunJob(name, seed, estimator_overrides=overrides)
+                    for name in names for seed in seeds],
                    processes=args.jobs, desc="observability", work=analyse)
     table = medians(runs)
     print(f"Medians over seeds {args.seeds}: the 1σ the vision prior and the true contacts at "

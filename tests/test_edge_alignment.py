@@ -1,0 +1,160 @@
+"""The level-edge rows of a box link on a flat face: the maths against central differences,
+which axes and faces give rows, and the filter's use of them."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_inhand import edge_alignment as ea
+from drake_inhand.inhand_filter import Contact, InHandFilter, initial_state
+from drake_inhand.model_plant import EstimatorModel
+from drake_inhand.scenario import load_scenario
+from drake_inhand.se3 import exp_so3
+
+STEP = 1e-6
+
+
+def central(function, dim):
+    columns = []
+    for k in range(dim):
+        e = np.zeros(dim)
+        e[k] = STEP
+        columns.append((function(e) - function(-e)) / (2 * STEP))
+    return np.column_stack(columns)
+
+
+@pytest.fixture(scope="module")
+def brush_model():
+    _, scenario = load_scenario("inhand_rotation")
+    return scenario, EstimatorModel(scenario)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_rows_jacobians_are_central_differences_on_the_manifold(brush_model, seed):
+    """∂h/∂δθ with R_PO ← exp(δθ) R_PO, and ∂h/∂q through the hand's own kinematics."""
+    _, model = brush_model
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-0.2, 1.2, model.num_joints)
+    link = model.link_names.index("link_15.0")
+    R_LG = model.link_boxes[link]
+    R_PO = exp_so3(rng.normal(size=3))
+    n_O = np.array([0.0, 0.0, -1.0])
+    u_G = np.eye(3)[:, :2]  # two axes: rows of a face-on box
+
+    def h_at(q_k, R):
+        model.set_configuration(q_k)
+        return (model.R_PL(link) @ R_LG @ u_G).T @ (R @ n_O)
+
+    model.set_configuration(q)
+    u_P = (model.R_PL(link) @ R_LG @ u_G).T
+    h, H_theta, J_q = ea.alignment_rows(R_PO, n_O, u_P, model.angular_jacobian(link))
+    np.testing.assert_allclose(h, h_at(q, R_PO), atol=1e-15)
+    np.testing.assert_allclose(H_theta, central(lambda d: h_at(q, exp_so3(d) @ R_PO), 3),
+                               atol=1e-8)
+    np.testing.assert_allclose(J_q, central(lambda d: h_at(q + d, R_PO), model.num_joints),
+                               atol=1e-8)
+    assert np.abs(J_q).max() > 0.1 and np.abs(H_theta).max() > 0.1
+
+
+def test_an_edge_gives_one_row_a_face_two_and_a_corner_none():
+    n_P = np.array([0.0, 0.0, 1.0])
+    tilt = np.radians(5.0)
+    edge = exp_so3(np.array([0.0, 0.0, 0.3])) @ exp_so3(np.array([tilt, np.radians(40), 0]))
+    assert ea.level_axes(edge, n_P, np.radians(10)).shape == (1, 3)
+    face = exp_so3(np.array([tilt, -tilt, 0.7]))
+    assert ea.level_axes(face, n_P, np.radians(10)).shape == (2, 3)
+    corner = exp_so3(np.array([np.radians(35), np.radians(40), 0.0]))
+    assert ea.level_axes(corner, n_P, np.radians(10)).shape == (0, 3)
+    # An axis 12° off the face is not held level at 10°.
+    assert ea.level_axes(exp_so3(np.array([np.radians(12), np.radians(40), 0])), n_P,
+                         np.radians(10)).shape == (0, 3)
+
+
+def test_a_contact_normal_leaning_off_a_face_is_the_faces_and_an_edges_is_none():
+    faces = np.vstack([np.eye(3), -np.eye(3)])
+    leaning = exp_so3(np.array([np.radians(8), 0.0, 0.0])) @ [0.0, 0.0, -1.0]
+    np.testing.assert_array_equal(ea.face_normal(leaning, faces), [0.0, 0.0, -1.0])
+    between = np.array([0.0, 1.0, 1.0]) / np.sqrt(2)
+    assert ea.face_normal(between, faces) is None
+
+
+def test_box_links_and_flat_faces_are_read_from_the_models(brush_model):
+    _, brush = brush_model
+    names = brush.link_names
+    assert names.index("link_15.0") in brush.link_boxes
+    assert names.index("link_15.0_tip") not in brush.link_boxes
+    assert brush.object_faces_flat
+    np.testing.assert_allclose(sorted(map(tuple, brush.object_face_normals)),
+                               sorted(map(tuple, np.vstack([np.eye(3), -np.eye(3)]))))
+    _, power = load_scenario("power_grasp")
+    bottle = EstimatorModel(power)
+    assert not bottle.object_faces_flat and len(bottle.object_face_normals) == 0
+
+
+def thumb_on_the_handle(scenario, model, roll_deg, **config):
+    """A filter whose one contact is the thumb's distal link with its long axis z_L lying
+    across the handle's bottom face (outward −z_O), the object turned by ``roll_deg`` about
+    the handle's axis x_O from level."""
+    import dataclasses as dc
+
+    from drake_inhand import grasp_models as gm
+
+    settings = dc.replace(scenario.estimator, **config)
+    filter_ = InHandFilter(model, settings, 0.002, 0.02, 0.02, "actuator")
+    link = model.link_names.index("link_15.0")
+    q = np.zeros(model.num_joints)
+    model.set_configuration(q, RigidTransform())
+    U = model.R_PL(link) @ model.link_boxes[link]
+    x_G, y_G, z_G = U.T
+    # Level: z_G across the handle (along y_O), the face normal −z_O tilted 40° from −x_G.
+    tilt = exp_so3(np.radians(40) * z_G)
+    R_PO = tilt @ np.column_stack([y_G, z_G, x_G])
+    R_PO = exp_so3(np.radians(roll_deg) * R_PO[:, 0]) @ R_PO
+    state = initial_state(RigidTransform(RotationMatrix(R_PO), np.zeros(3)),
+                          np.eye(6) * 1e-3, settings)
+    face = np.array([0.0, 0.0, -1.0])
+    state.contacts.append(Contact(link=link, p_OCo=np.array([-0.05, 0.0, -0.011]),
+                                  n_O=face, T_O=gm.tangent_basis(face), p_LCf=np.zeros(3),
+                                  force=1.0))
+    from drake_inhand import ekf
+    state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
+                                     np.eye(filter_.block))
+    return filter_, state, q
+
+
+def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_model):
+    scenario, model = brush_model
+    filter_, state, q = thumb_on_the_handle(scenario, model, roll_deg=3.0)
+    contacts = filter_.kinematics(state)
+    J = np.vstack([c.J_PCf for c in contacts])
+    h, H_theta, _ = filter_.edge_rows(state, J)
+    # One row; its value the roll (sin 3° · cos 0), its Jacobian about the handle's axis.
+    assert h == pytest.approx([np.sin(np.radians(3.0))], abs=2e-3)
+    x_O = state.R_PO[:, 0]
+    assert abs(H_theta[0] @ x_O) > 0.9 * np.linalg.norm(H_theta[0])
+    rows = np.flatnonzero(np.any(J != 0.0, axis=0))
+    tau = np.zeros(model.num_joints)
+    nu, H, R = filter_.measurement(state, tau, contacts, J, rows)
+    base = filter_.contact_measurement(state, tau, contacts, J, rows,
+                                       np.array([False]))
+    assert len(nu) == len(base[0]) + 1 and nu[-1] == pytest.approx(-h[0])
+    np.testing.assert_allclose(R, R.T)
+    assert np.all(np.linalg.eigvalsh(R) > 0)
+    # The update turns the object back towards level about x_O.
+    filter_.update(state, tau, contacts)
+    again = filter_.edge_rows(state, J)[0]
+    assert abs(again[0]) < 0.5 * abs(h[0])
+
+
+def test_no_rows_when_turned_off_or_beside_another_contact_of_the_finger(brush_model):
+    scenario, model = brush_model
+    filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0, edge_alignment=False)
+    J = np.vstack([c.J_PCf for c in filter_.kinematics(state)])
+    assert filter_.edge_rows(state, J) is None
+    filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0)
+    tip = state.contacts[0]
+    state.contacts.append(Contact(link=model.link_names.index("link_15.0_tip"),
+                                  p_OCo=tip.p_OCo.copy(), n_O=tip.n_O.copy(),
+                                  T_O=tip.T_O.copy(), p_LCf=np.zeros(3), force=1.0))
+    J = np.vstack([c.J_PCf for c in filter_.kinematics(state)])
+    assert filter_.edge_rows(state, J) is None
