@@ -3,8 +3,9 @@
 A fingertip sphere touches at a point, and its three position rows fix where. A box link
 touches a flat face along an edge (or over a face): its gap row says how far the link is from
 the face, but not that the edge lies on it. Pressed onto the face, the edge levels with it
-(the object turns until it does), and the simulator's brush grasps hold the thumb's distal
-link level to within 0.4° while its other axes stand 21° or more off the face. So each axis
+(the object turns until it does): the simulator's brush grasps hold the thumb's distal link
+level to within 0.6° (median 0.1°), its other axes 21° or more off the face
+(``python -m drake_inhand.benchmarks.level_edges``). So each axis
 u of the link's box that the estimate has within ``max_angle`` of the face plane gives one
 row: ``h = n_Pᵀ u_P = 0``, n_P the outward normal of the face the contact lies on.
 

@@ -158,3 +158,17 @@ def test_no_rows_when_turned_off_or_beside_another_contact_of_the_finger(brush_m
                                   T_O=tip.T_O.copy(), p_LCf=np.zeros(3), force=1.0))
     J = np.vstack([c.J_PCf for c in filter_.kinematics(state)])
     assert filter_.edge_rows(state, J) is None
+
+
+def test_the_simulator_holds_the_thumbs_edge_level_on_the_handle():
+    """The premise of the rows: in the fingertip grasp the thumb's distal link lies across
+    the handle's bottom face with one box axis level (the rest stand well off the face)."""
+    from drake_inhand.benchmarks import level_edges
+    from drake_inhand.evaluate import RunJob
+
+    angles = level_edges.link_angles(RunJob("fingertip_grasp", 0, duration=1.2), after=0.8)
+    assert set(angles) == {"link_15.0"}
+    thumb = angles["link_15.0"]
+    assert len(thumb) > 300
+    assert np.median(thumb[:, 0]) < 0.5 and thumb[:, 0].max() < 2.0
+    assert thumb[:, 1].min() > 20.0
