@@ -11,10 +11,9 @@ POSITION_MODELS = ("cartesian", "at_measurement")
 # physical errors times this factor (Q times its square), from the calibration
 # `drake-inhand bench --calibrate` on seeds the results do not use: the smallest factor at
 # which the truth lies inside the 3σ bands at ≥ 97 % of the steps in every scenario
-# (README, "Calibration of Q and R"). The first estimates were over-confident. Since commit
-# 40f9942 that rule gives 3, at 97.3 %: too little margin, the reported seeds fall to 95.3 %
-# there; 4 (97.8 %) is kept until the rule has a margin (README).
-CALIBRATED_K = 4.0
+# (README, "Calibration of Q and R"). The first estimates were over-confident. With the
+# level-edge rows (edge_alignment) the rule gives 5: the in-hand rotation at 97.4 %.
+CALIBRATED_K = 5.0
 
 
 @dc.dataclass
