@@ -124,7 +124,10 @@ def thumb_on_the_handle(scenario, model, roll_deg, **config):
 
 def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_model):
     scenario, model = brush_model
-    filter_, state, q = thumb_on_the_handle(scenario, model, roll_deg=3.0)
+    # The row's error fixed, 0.6°, well under the prior's 1.8°: the test of the update
+    # does not hang on the calibration's factor.
+    filter_, state, q = thumb_on_the_handle(scenario, model, roll_deg=3.0,
+                                            sigma_edge_alignment=0.01)
     contacts = filter_.kinematics(state)
     J = np.vstack([c.J_PCf for c in contacts])
     h, H_theta, _ = filter_.edge_rows(state, J)
