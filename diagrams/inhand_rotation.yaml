@@ -75,7 +75,7 @@ sensor:
   sigma_v: 0.02
   sigma_tau: 0.02
   torque_kind: actuator
-estimator:
-  # The contacts stick, as in fingertip_grasp.yaml (README, "Contacts that stick"); chosen
-  # on the calibration seeds 100-119, where sliding anchors end further off.
-  q_contact_position: 0.0
+# The estimator's defaults: unlike fingertip_grasp.yaml, the contacts' anchors slide (the
+# default q_contact_position), chosen on the calibration seeds 100-119, where sticking ones
+# end further off now that the thumb's level edge holds the roll (README, "Contacts that
+# stick").
