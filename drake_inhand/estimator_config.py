@@ -12,8 +12,9 @@ POSITION_MODELS = ("cartesian", "at_measurement")
 # `drake-inhand bench --calibrate` on seeds the results do not use: the smallest factor at
 # which the truth lies inside the 3σ bands at ≥ 97 % of the steps in every scenario
 # (README, "Calibration of Q and R"). The first estimates were over-confident. With the
-# level-edge rows (edge_alignment) the rule gives 5: the in-hand rotation at 97.4 %.
-CALIBRATED_K = 5.0
+# level-edge rows (edge_alignment) and the in-hand rotation's sliding anchors the rule
+# gives 3: the in-hand rotation at 97.4 %, the fingertip grasp at 98.1 %.
+CALIBRATED_K = 3.0
 
 
 @dc.dataclass
