@@ -175,3 +175,15 @@ def test_the_simulator_holds_the_thumbs_edge_level_on_the_handle():
     assert len(thumb) > 300
     assert np.median(thumb[:, 0]) < 0.5 and thumb[:, 0].max() < 2.0
     assert thumb[:, 1].min() > 20.0
+
+
+def test_hydroelastic_contact_does_not_hold_the_thumbs_edge_level():
+    """The premise is point contact's: with hydroelastic contact the same link sinks into the
+    face tilted by about 5°, far outside the rows' error (README, "Hydroelastic contact")."""
+    from drake_inhand.benchmarks import level_edges
+    from drake_inhand.evaluate import RunJob
+
+    job = RunJob("fingertip_grasp", 0, duration=1.2, contact_model="hydroelastic_with_fallback")
+    thumb = level_edges.link_angles(job, after=0.8)["link_15.0"]
+    assert len(thumb) > 300
+    assert np.median(thumb[:, 0]) > 2.0

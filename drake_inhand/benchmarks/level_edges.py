@@ -3,6 +3,9 @@ evidence behind the estimator's level-edge rows (``drake_inhand/edge_alignment.p
 
     python -m drake_inhand.benchmarks.level_edges --seeds 0-3 --json out/level_edges.json
 
+``--contact-model`` simulates with another contact model than the scenario's: the rows'
+premise was measured with point contact, and compliant contact need not keep it.
+
 Each seed is simulated without the estimator. At every step from ``--after`` (s) on, each box
 link the simulator has touching the object is taken at the logged joint angles (with the
 sensor's noise) and the true object pose: the face under it is the object face whose normal
@@ -20,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_inhand.evaluate import RunJob, job_scenario, parse_seeds, run_all
-from drake_inhand.scenario import scenario_names
+from drake_inhand.evaluate import RunJob, job_scenario, parse_seeds, run_all, simulated_with
+from drake_inhand.scenario import CONTACT_MODELS, scenario_names
 
 # The brush grasps: the scenarios whose object is made of boxes.
 DEFAULT_SCENARIOS = ("fingertip_grasp", "inhand_rotation")
@@ -107,6 +110,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", default="0-3")
     parser.add_argument("--after", type=float, default=0.8,
                         help="from this time on (s): the grasps have closed")
+    parser.add_argument("--contact-model", choices=CONTACT_MODELS, default="",
+                        help="the simulator's contact model (default: the scenario's)")
     parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     parser.add_argument("--json", type=Path, default=None, help="write the table and runs")
     args = parser.parse_args(argv)
@@ -118,11 +123,13 @@ def main(argv=None) -> int:
                                  f"{', '.join(scenario_names())}")
     except ValueError as error:
         parser.error(str(error))
-    runs = run_all([(RunJob(name, seed), args.after) for name in args.scenarios
-                    for seed in seeds], processes=args.jobs, desc="level edges", work=analyse)
+    runs = run_all([(RunJob(name, seed, contact_model=args.contact_model), args.after)
+                    for name in args.scenarios for seed in seeds],
+                   processes=args.jobs, desc="level edges", work=analyse)
     rows = table(runs)
     print(f"Box links touching a flat face, seeds {args.seeds}, from {args.after} s: the angle "
-          "of each box axis to the face's plane (true pose, logged joint angles).")
+          "of each box axis to the face's plane (true pose, logged joint angles)"
+          f"{simulated_with(args.contact_model)}.")
     print(format_table(rows))
     if args.json:
         import json
