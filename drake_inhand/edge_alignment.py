@@ -52,3 +52,32 @@ def alignment_rows(R_PO: np.ndarray, n_O: np.ndarray, u_P: np.ndarray, J_omega: 
     H_theta = u_P @ S_n.T
     J_q = -H_theta @ J_omega
     return h, H_theta, J_q
+
+
+def lone_contacts(chains: np.ndarray) -> np.ndarray:
+    """(n,) bool: contact i is the only one on its finger (or moves with no joint).
+    ``chains`` (n, m) bool: the joints that move each contact's link (contacts that share a
+    joint share a finger)."""
+    return np.count_nonzero((chains[:, None, :] & chains[None, :, :]).any(axis=2), axis=1) <= 1
+
+
+def link_face(model, link: int, n_O: np.ndarray):
+    """The face normal (3,) in O under box link ``link``'s contact of normal n_O (3,) and
+    the link box's axes U_PG (3, 3) in P at the model's configuration, or None on an edge."""
+    face = face_normal(n_O, model.object_face_normals)
+    if face is None:
+        return None
+    return face, model.R_PL(link) @ model.link_boxes[link]
+
+
+def link_rows(model, link: int, n_O: np.ndarray, R_PO: np.ndarray, max_angle: float):
+    """``alignment_rows`` of box link ``link`` (its contact's normal n_O (3,) in O) for the
+    axes within ``max_angle`` of the face under it, or None where there are none."""
+    found = link_face(model, link, n_O)
+    if found is None:
+        return None
+    face, U_PG = found
+    axes = level_axes(U_PG, R_PO @ face, max_angle)
+    if not len(axes):
+        return None
+    return alignment_rows(R_PO, face, axes, model.angular_jacobian(link))

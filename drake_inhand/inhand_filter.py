@@ -471,22 +471,17 @@ class InHandFilter:
 
         Only a finger's one contact gets them: the torques cannot tell a fingertip's force
         from its distal link's, and detection adds both where both come near the object."""
+        if not any(c.link in self._edge_links for c in state.contacts):
+            return None
         chains = np.abs(J.reshape(len(state.contacts), 3, -1)).sum(axis=1) > 0.0
+        lone = edge_alignment.lone_contacts(chains)
         rows = []
         for i, contact in enumerate(state.contacts):
-            if contact.link not in self._edge_links:
-                continue
-            if np.count_nonzero((chains & chains[i]).any(axis=1)) > 1:
-                continue  # another contact on the same finger
-            n_O = edge_alignment.face_normal(contact.n_O, self.model.object_face_normals)
-            if n_O is None:
-                continue  # on an edge of the object: no face to lie level on
-            U_PG = self.model.R_PL(contact.link) @ self.model.link_boxes[contact.link]
-            axes = edge_alignment.level_axes(U_PG, state.R_PO @ n_O,
-                                             self.config.edge_alignment_max_angle)
-            if len(axes):
-                rows.append(edge_alignment.alignment_rows(
-                    state.R_PO, n_O, axes, self.model.angular_jacobian(contact.link)))
+            if contact.link in self._edge_links and lone[i]:
+                part = edge_alignment.link_rows(self.model, contact.link, contact.n_O,
+                                                state.R_PO, self.config.edge_alignment_max_angle)
+                if part is not None:
+                    rows.append(part)
         if not rows:
             return None
         return tuple(np.concatenate(parts) for parts in zip(*rows, strict=True))

@@ -104,19 +104,15 @@ def level_edges(model, snapshot: ContactSnapshot, R_PO: np.ndarray, max_angle: f
     finger's only contact, on a face of the object, with its box axes within ``max_angle``
     of the face."""
     chains = np.array([model.angular_jacobian(link).any(axis=0) for link in snapshot.links])
+    lone = edge_alignment.lone_contacts(chains)
     rows, J_q = [], []
     for i, link in enumerate(snapshot.links):
-        if link not in model.link_boxes or np.count_nonzero((chains & chains[i]).any(axis=1)) > 1:
+        if link not in model.link_boxes or not lone[i]:
             continue
-        n_O = edge_alignment.face_normal(R_PO.T @ snapshot.n_P[i], model.object_face_normals)
-        if n_O is None:
-            continue
-        U_PG = model.R_PL(link) @ model.link_boxes[link]
-        axes = edge_alignment.level_axes(U_PG, R_PO @ n_O, max_angle)
-        if len(axes):
-            _, H_theta, J = edge_alignment.alignment_rows(R_PO, n_O, axes,
-                                                           model.angular_jacobian(link))
-            rows.append(np.hstack([np.zeros((len(axes), 3)), H_theta]))
+        part = edge_alignment.link_rows(model, link, R_PO.T @ snapshot.n_P[i], R_PO, max_angle)
+        if part is not None:
+            _, H_theta, J = part
+            rows.append(np.hstack([np.zeros((len(H_theta), 3)), H_theta]))
             J_q.append(J)
     if rows:
         snapshot.level_rows, snapshot.level_J_q = np.vstack(rows), np.vstack(J_q)

@@ -59,10 +59,10 @@ def link_angles(job: RunJob, after: float) -> dict:
         model.set_configuration(log.q[k][columns], X_PO)
         for name, gap in zip(touching, model.link_gaps([boxes[n] for n in touching]),
                              strict=True):
-            n_O = edge_alignment.face_normal(R_PO.T @ gap.n_P, model.object_face_normals)
-            if n_O is None:
+            found = edge_alignment.link_face(model, boxes[name], R_PO.T @ gap.n_P)
+            if found is None:
                 continue  # on an edge of the object
-            U_PG = model.R_PL(boxes[name]) @ model.link_boxes[boxes[name]]
+            n_O, U_PG = found
             sines = np.clip(np.abs((R_PO @ n_O) @ U_PG), 0.0, 1.0)
             angles[name].append(np.sort(np.degrees(np.arcsin(sines))))
     return {name: np.array(rows) for name, rows in angles.items() if rows}
