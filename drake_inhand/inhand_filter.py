@@ -221,6 +221,12 @@ class InHandFilter:
         # The box links whose edges can lie level on the object's flat faces.
         self._edge_links = (frozenset(model.link_boxes) if config.edge_alignment
                             and model.object_faces_flat else frozenset())
+        m = model.num_joints
+        self._no_edges = (np.zeros(0, dtype=np.int64), np.zeros((0, 3, 3)), np.zeros((0, 3, m)))
+        self._faces = np.ascontiguousarray(np.reshape(model.object_face_normals, (-1, 3)),
+                                           dtype=float)
+        self._cos_face = float(np.cos(edge_alignment.FACE_ANGLE))
+        self._sin_level = float(np.sin(config.edge_alignment_max_angle))
         # Links welded to the palm move no joint: eq. (23) gives them no force, ever.
         self._unfelt = frozenset(i for i, felt in enumerate(model.link_is_felt) if not felt)
 
@@ -430,26 +436,43 @@ class InHandFilter:
         default models run compiled (``measurement_kernel``); with ``compiled_update:
         false``, and with every other model, numpy builds them."""
         sphere = np.array([c.link in self.model.link_spheres for c in state.contacts])
+        if self.compiled:
+            return self.compiled_measurement(state, tau_ext, contacts, rows, sphere)
         measured = self.contact_measurement(state, tau_ext, contacts, J, rows, sphere)
         edges = self.edge_rows(state, J)
         if edges is None:
             return measured
         return self.with_edge_rows(state, measured, edges, contacts, rows, sphere)
 
+    def compiled_measurement(self, state: FilterState, tau_ext: np.ndarray, contacts,
+                             rows: np.ndarray, sphere: np.ndarray):
+        """``measurement`` of the default models, compiled (its arguments gathered here)."""
+        config = self.config
+        gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
+        edge_index, U_PG, J_omega = self.edge_inputs(state)
+        return measurement_kernel.cartesian_hard_finger(
+            state.R_PO, state.p_PO, gm.stacked(contacts, "p_OCo"), gm.stacked(contacts, "n_O"),
+            gm.stacked(contacts, "T_O"), contact_forces(state), gm.finger_points(contacts),
+            np.ascontiguousarray(gm.stacked(contacts, "J_PCf")), sphere, gaps, p_PCw, tau_ext,
+            rows, self.r_q, self.r_tau, config.sigma_contact_position**2,
+            config.sigma_flat_contact_normal**2, self.model_error_scale,
+            config.torques_inform_pose, edge_index, U_PG, J_omega, self._faces,
+            self._cos_face, self._sin_level, config.sigma_edge_alignment**2)
+
+    def edge_inputs(self, state: FilterState):
+        """The compiled level edges' inputs: the indices (e,) of the contacts on box links,
+        their boxes' axes U_PG (e, 3, 3) and angular Jacobians J_ω (e, 3, m) in P."""
+        index = [i for i, c in enumerate(state.contacts) if c.link in self._edge_links]
+        if not index:
+            return self._no_edges
+        links = [state.contacts[i].link for i in index]
+        return (np.array(index, dtype=np.int64),
+                np.array([self.model.R_PL(link) @ self.model.link_boxes[link] for link in links]),
+                np.array([self.model.angular_jacobian(link) for link in links]))
+
     def contact_measurement(self, state: FilterState, tau_ext: np.ndarray, contacts,
                             J: np.ndarray, rows: np.ndarray, sphere: np.ndarray):
-        """ν, H and R of the contact positions and the torques (``measurement``)."""
-        if self.compiled:
-            config = self.config
-            gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
-            return measurement_kernel.cartesian_hard_finger(
-                state.R_PO, state.p_PO, gm.stacked(contacts, "p_OCo"),
-                gm.stacked(contacts, "n_O"), gm.stacked(contacts, "T_O"),
-                contact_forces(state), gm.finger_points(contacts),
-                np.ascontiguousarray(gm.stacked(contacts, "J_PCf")), sphere, gaps, p_PCw,
-                tau_ext, rows, self.r_q, self.r_tau, config.sigma_contact_position**2,
-                config.sigma_flat_contact_normal**2, self.model_error_scale,
-                config.torques_inform_pose)
+        """ν, H and R of the contact positions and the torques, in numpy (``measurement``)."""
         nu_p, H_p, R_p = self.position_measurement(state, contacts, J, rows, sphere)
         h_tau, H_tau = self.torque_model(state, contacts)
         if not self.config.torques_inform_pose:

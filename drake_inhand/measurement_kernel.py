@@ -1,14 +1,17 @@
 """The filter step's update, compiled: the default models' ν, H and R, and the Joseph form.
 
 The default step stacks the contact positions (9) (``position_model: cartesian``) on the
-hard-finger torques (12)–(13). Assembled from numpy calls (``InHandFilter.measurement``'s
-reference path, on ``grasp_models``), building ν, H and R cost about 120 µs a step with 4
-contacts and 160 µs with 12; ``cartesian_hard_finger``, its arguments gathered, 40 and 60 µs
-(``benchmarks.step_phases``). ``joseph`` is ``ekf.joseph_form`` compiled: with 4 contacts (26
-states) the calls around its products cost more than the products, and the step's gain and
-covariance goes from about 125 to 60 µs; with 12 (66 states) it is mostly arithmetic, 265 to
-190 µs. The maths is that of ``grasp_models`` and ``ekf``, which stay the reference; tests
-hold the two equal.
+hard-finger torques (12)–(13), then the box links' level edges (``edge_alignment``).
+Assembled from numpy calls (``InHandFilter.measurement``'s reference path, on
+``grasp_models``), building ν, H and R cost about 120 µs a step with 4 contacts and 160 µs
+with 12; ``cartesian_hard_finger``, its arguments gathered, 40 and 60 µs
+(``benchmarks.step_phases``). With the fingertip grasp's thumb on the handle, the level
+edges in numpy made the measurement 312 µs a step, compiled 206 µs. ``joseph`` is
+``ekf.joseph_form`` compiled: with 4 contacts (26 states) the calls around its products cost
+more than the products, and the step's gain and covariance goes from about 125 to 60 µs;
+with 12 (66 states) it is mostly arithmetic, 265 to 190 µs. The maths is that of
+``grasp_models``, ``edge_alignment`` and ``ekf``, which stay the reference; tests hold the
+two equal.
 
 Frames: P palm, O object; shapes as in ``grasp_models``. All SI.
 """
@@ -27,9 +30,10 @@ BLOCK = contact_block_dim(3)
 @numba.njit(cache=True)
 def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere, gaps, p_PCw,
                           tau_ext, rows, r_q, r_tau, var_sphere, var_flat, model_error_scale,
-                          torques_inform_pose):
+                          torques_inform_pose, edge_index, U_PG, J_omega, faces, cos_face,
+                          sin_level, var_edge):
     """ν (k,), H (k, 6 + 5n) and R (k, k) of n contacts: k = 3 rows per fingertip sphere,
-    1 per flat link, then len(rows).
+    1 per flat link, then len(rows), then the level-edge rows (``edge_alignment``).
 
     A sphere's rows: ν = c_f − c_o with ``∂c_o/∂δp = I``, ``∂c_o/∂δθ = −[R s]×``,
     ``∂c_o/∂ξ = R T``. A flat link's row: ν = −g, its gap ``gaps`` along the normal, with
@@ -42,7 +46,10 @@ def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere,
     Arguments: R_PO (3, 3), p_PO (3,); per contact p_OCo, n_O (n, 3), T_O (n, 3, 2),
     forces (n, 3) [f_n, f_t1, f_t2], finger points p_PCf (n, 3), Jacobians J (n, 3, m),
     sphere (n,) bool, gaps (n,) and p_PCw (n, 3) (read for flat links only); tau_ext (m,);
-    rows (r,) int.
+    rows (r,) int. Level edges (``_level_edges``): edge_index (e,) the contacts on box
+    links, their boxes' axes U_PG (e, 3, 3) and angular Jacobians J_omega (e, 3, m) in P;
+    the object's face normals (F, 3) in O; cos FACE_ANGLE, sin of the level angle, and the
+    rows' model error variance (rad²) before ``model_error_scale``.
     """
     n = p_OCo.shape[0]
     m = J.shape[2]
@@ -110,7 +117,81 @@ def cartesian_hard_finger(R_PO, p_PO, p_OCo, n_O, T_O, forces, p_PCf, J, sphere,
         innovation[row] = tau_ext[rows[j]] - h_tau[rows[j]]
         H[row] = H_tau[rows[j]]
         R[row, row] = r_tau
-    return innovation, H, R
+    if edge_index.shape[0] == 0:
+        return innovation, H, R
+    h, H_theta, J_q = _level_edges(R_PO, n_O, J, edge_index, U_PG, J_omega, faces, cos_face,
+                                   sin_level)
+    e = h.shape[0]
+    if e == 0:
+        return innovation, H, R
+    # ν = −h; the joint-angle noise that moves the edges moves the same fingers' position
+    # rows: R keeps that correlation (r_q J_q J_posᵀ), none with the torques.
+    k_all = k + e
+    innovation_all = np.empty(k_all)
+    innovation_all[:k] = innovation
+    innovation_all[k:] = -h
+    H_all = np.zeros((k_all, dim))
+    H_all[:k] = H
+    H_all[k:, 3:6] = H_theta
+    R_all = np.zeros((k_all, k_all))
+    R_all[:k, :k] = R
+    R_all[k:, k:] = (r_q * J_q) @ J_q.T
+    for a in range(e):
+        R_all[k + a, k + a] += model_error_scale * var_edge
+    cross = (r_q * J_q) @ J_rows.T
+    R_all[k:, :k_p] = cross
+    R_all[:k_p, k:] = cross.T
+    return innovation_all, H_all, R_all
+
+
+@numba.njit(cache=True)
+def _level_edges(R_PO, n_O, J, edge_index, U_PG, J_omega, faces, cos_face, sin_level):
+    """``edge_alignment``'s rows, h (r,), ∂h/∂δθ (r, 3), ∂h/∂q (r, m), of the contacts
+    ``edge_index`` that are their finger's only contact (no joint in common with another's
+    J) and lie on a face: per box axis u within the level angle of the face, h = nᵀu,
+    ∂h/∂δθ = (n × u)ᵀ, ∂h/∂q = (u × n)ᵀ J_ω."""
+    n, m = J.shape[0], J.shape[2]
+    chains = np.zeros((n, m), dtype=np.bool_)
+    for i in range(n):
+        for j in range(m):
+            chains[i, j] = J[i, 0, j] != 0.0 or J[i, 1, j] != 0.0 or J[i, 2, j] != 0.0
+    r_max = 3 * edge_index.shape[0]
+    h = np.empty(r_max)
+    H_theta = np.empty((r_max, 3))
+    J_q = np.empty((r_max, m))
+    r = 0
+    for a in range(edge_index.shape[0]):
+        i = edge_index[a]
+        sharing = 0
+        for c in range(n):
+            for j in range(m):
+                if chains[i, j] and chains[c, j]:
+                    sharing += 1
+                    break
+        if sharing > 1:
+            continue
+        best, best_cos = 0, -np.inf
+        for f in range(faces.shape[0]):
+            cosine = faces[f, 0] * n_O[i, 0] + faces[f, 1] * n_O[i, 1] + faces[f, 2] * n_O[i, 2]
+            if cosine > best_cos:
+                best, best_cos = f, cosine
+        if not best_cos > cos_face:
+            continue
+        n_P = R_PO @ faces[best]
+        for axis in range(3):
+            u = U_PG[a, :, axis]
+            h_u = u[0] * n_P[0] + u[1] * n_P[1] + u[2] * n_P[2]
+            if not abs(h_u) < sin_level:
+                continue
+            h[r] = h_u
+            H_theta[r, 0] = n_P[1] * u[2] - n_P[2] * u[1]
+            H_theta[r, 1] = n_P[2] * u[0] - n_P[0] * u[2]
+            H_theta[r, 2] = n_P[0] * u[1] - n_P[1] * u[0]
+            for j in range(m):
+                J_q[r, j] = -(H_theta[r, 0] * J_omega[a, 0, j] + H_theta[r, 1] * J_omega[a, 1, j]
+                              + H_theta[r, 2] * J_omega[a, 2, j])
+            r += 1
+    return h[:r], H_theta[:r], J_q[:r]
 
 
 @numba.njit(cache=True)
@@ -194,5 +275,6 @@ def warm_up() -> None:
     cartesian_hard_finger(np.eye(3), np.zeros(3), one, one, np.zeros((1, 3, 2)), one, one,
                           np.zeros((1, 3, 1)), np.zeros(1, dtype=np.bool_), np.zeros(1), one,
                           np.zeros(1), np.zeros(1, dtype=np.int64), 1.0, 1.0, 1.0, 1.0, 1.0,
-                          True)
+                          True, np.zeros(1, dtype=np.int64), np.eye(3)[None],
+                          np.zeros((1, 3, 1)), np.eye(3), 0.9, 0.2, 1.0)
     joseph(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))

@@ -11,6 +11,7 @@ from drake_inhand import grasp_models as gm
 from drake_inhand.inhand_filter import Contact, InHandFilter, initial_state
 from drake_inhand.model_plant import EstimatorModel
 from drake_inhand.scenario import load_scenario
+from drake_inhand.se3 import exp_so3
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +117,69 @@ def test_compiled_update_rejects_as_the_numpy_one():
     empty = ekf.update(P, np.zeros(0), np.zeros((0, 8)), np.zeros((0, 0)),
                        joseph=measurement_kernel.joseph)
     assert empty.accepted and empty.dof == 0 and empty.P is P
+
+
+@pytest.fixture(scope="module")
+def brush():
+    _, scenario = load_scenario("inhand_rotation")
+    return scenario, EstimatorModel(scenario)
+
+
+def rotation_between(a, b):
+    """The rotation (3, 3) that turns unit vector a onto unit vector b (not antiparallel)."""
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis), a @ b)
+    return exp_so3(angle * axis / max(np.linalg.norm(axis), 1e-300))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_level_edges_equal_the_numpy_rows(brush, seed):
+    """Box links on faces of the brush, one axis a few degrees off level (some contacts
+    sharing a finger, which gives none): the compiled ν, H, R with the level-edge rows equal
+    numpy's, and there are such rows."""
+    scenario, model = brush
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    assert filter_.compiled
+    rng = np.random.default_rng(seed)
+    model.set_configuration(rng.uniform(0.0, 1.0, model.num_joints))
+    thumb = model.link_names.index("link_15.0")
+
+    def joints(link):
+        return np.any(model.finger_points([link], np.zeros((1, 3)))[1] != 0.0, axis=0)
+
+    # Three box links off the thumb (two may share a finger), then the thumb's distal link.
+    others = [b for b in sorted(model.link_boxes) if not (joints(b) & joints(thumb)).any()]
+    links = list(rng.choice(others, 3, replace=False)) + [thumb]
+    if seed % 2:  # the thumb's tip too: the thumb's distal link then gets no rows
+        links.append(model.link_names.index("link_15.0_tip"))
+    faces = model.object_face_normals
+    face = faces[rng.integers(len(faces))]
+    # The thumb's distal link: one box axis u 3° off the face, the face normal n_P ⟂ u.
+    u = (model.R_PL(links[3]) @ model.link_boxes[links[3]])[:, rng.integers(3)]
+    n_P = np.cross(u, rng.normal(size=3))
+    n_P = exp_so3(np.radians(3.0) * np.cross(n_P, u) / np.linalg.norm(np.cross(n_P, u))) @ (
+        n_P / np.linalg.norm(n_P))
+    R_PO = rotation_between(face, n_P) @ exp_so3(rng.uniform(-1, 1) * face)
+    state = initial_state(RigidTransform(RotationMatrix(R_PO), rng.normal(size=3) * 0.05),
+                          np.eye(6), scenario.estimator)
+    state.contacts, _ = random_contacts(model, rng, links)
+    for contact in state.contacts:  # each on a face, its normal a few degrees off it
+        near = faces[rng.integers(len(faces))] if contact is not state.contacts[3] else face
+        contact.n_O = exp_so3(rng.normal(size=3) * 0.05) @ near
+        contact.T_O = gm.tangent_basis(contact.n_O)
+    kinematics = filter_.kinematics(state)
+    tau_ext = rng.normal(size=model.num_joints)
+    J = gm.stacked_jacobian(kinematics)
+    rows = np.flatnonzero(np.any(J != 0.0, axis=0))
+    compiled = filter_.measurement(state, tau_ext, kinematics, J, rows)
+    filter_.compiled = False
+    edges = filter_.edge_rows(state, J)
+    reference = filter_.measurement(state, tau_ext, kinematics, J, rows)
+    base = filter_.contact_measurement(state, tau_ext, kinematics, J, rows,
+                                       np.zeros(len(links), dtype=bool))
+    if seed % 2 == 0:
+        assert edges is not None and len(reference[0]) == len(base[0]) + len(edges[0])
+    for name, value, expected in zip(("innovation", "H", "R"), compiled, reference,
+                                     strict=True):
+        assert value.shape == expected.shape, name
+        np.testing.assert_allclose(value, expected, rtol=1e-12, atol=1e-15, err_msg=name)
