@@ -7,7 +7,8 @@ object is a free body placed at the *estimated* pose. One scratch context serves
 Finger points and their Jacobians come from ``HandKinematics``, built from this plant. The
 link–object distances come from ``convex_distance`` when every link and object shape is one
 it supports (boxes, spheres, capsules, meshes as their hulls), and from SceneGraph otherwise;
-a pair the compiled query cannot answer is asked of SceneGraph.
+a pair the compiled query cannot answer is asked of SceneGraph. Surface points (re-anchoring)
+come from a second SceneGraph that holds the object alone, at rest in its frame O.
 """
 
 from __future__ import annotations
@@ -143,6 +144,7 @@ class EstimatorModel:
         self._R_PO, self._p_PO = np.eye(3), np.zeros(3)
         self._body_poses = None
         self._shapes = self._shape_table(inspector) if compiled_distances else None
+        self._surface = _ObjectSurface(scenario.object.model, scenario.object.body)
         # Pairs the compiled query could not answer, asked of SceneGraph instead.
         self.distance_fallbacks = 0
         if self._shapes is not None:
@@ -351,13 +353,47 @@ class EstimatorModel:
     def nearest_surface_point(self, p_PQ: np.ndarray, threshold: float = 0.05):
         """The object's surface point nearest to Q (SurfacePoint), or None if none is within
         ``threshold`` (m). Point queries use the true (non-convex) object surface."""
-        self.plant_context()
-        query = self._query_port.Eval(self._scene_graph_context)
+        R_PO, p_PO = self._R_PO, self._p_PO
+        surface = self._surface.nearest(R_PO.T @ (np.asarray(p_PQ, dtype=float) - p_PO),
+                                        threshold)
+        if surface is None:
+            return None
+        return SurfacePoint(R_PO @ surface.p_PN + p_PO, R_PO @ surface.n_P, surface.distance)
+
+
+class _ObjectSurface:
+    """The object alone, at rest in its own frame O, for point queries: a re-anchoring asks
+    one point, and the hand's model would first update every link's pose (pydrake), then
+    measure the point against the links too. Here a query costs the point's distance to the
+    object's geometries only (28 µs against 134 µs on the bottle, 3 µs against 114 µs on the
+    brush)."""
+
+    def __init__(self, url: str, body: str):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+        parser = Parser(plant)
+        models.configure_parser(parser)
+        (instance,) = parser.AddModels(url=url)
+        plant.Finalize()
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        # The body frame is O: at the origin, whatever the model's default pose.
+        plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(self._context),
+                              plant.GetBodyByName(body, instance), RigidTransform())
+        self._query = scene_graph.get_query_output_port().Eval(
+            scene_graph.GetMyContextFromRoot(self._context))
+        self._X_OG = {g: self._query.GetPoseInWorld(g).GetAsMatrix34()
+                      for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(
+                          body, instance))}
+
+    def nearest(self, p_OQ: np.ndarray, threshold: float) -> SurfacePoint | None:
+        """``EstimatorModel.nearest_surface_point`` in O: point, normal and distance."""
         surface, best = None, np.inf
-        for result in query.ComputeSignedDistanceToPoint(p_PQ, threshold):
-            if result.id_G in self._object_geometries and abs(result.distance) < best:
+        for result in self._query.ComputeSignedDistanceToPoint(p_OQ, threshold):
+            if result.id_G in self._X_OG and abs(result.distance) < best:
                 best = abs(result.distance)
                 gradient = np.asarray(result.grad_W)
-                surface = SurfacePoint(_apply(query.GetPoseInWorld(result.id_G), result.p_GN),
+                X_OG = self._X_OG[result.id_G]
+                surface = SurfacePoint(X_OG[:, :3] @ result.p_GN + X_OG[:, 3],
                                        gradient / np.linalg.norm(gradient), result.distance)
         return surface

@@ -116,6 +116,39 @@ def test_surface_query_gives_the_outward_normal(model):
     assert m.nearest_surface_point(X_PO @ np.array([0.0, 0.0, 0.5])) is None
 
 
+@pytest.mark.parametrize("name", ["power_grasp", "fingertip_grasp"])
+def test_surface_query_equals_scenegraphs_in_the_hand_model(name):
+    """The point query runs on the object alone in its frame O; SceneGraph's answer in the
+    hand's model, the object at the estimated pose among the closed fingers, is the same."""
+    _, scenario = load_scenario(name)
+    m = EstimatorModel(scenario)
+    rng = np.random.default_rng(4)
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    object_ids = set(m._object_geometries)
+    checked = 0
+    for _ in range(20):
+        pose = X_PO @ RigidTransform(RollPitchYaw(rng.normal(size=3) * 0.1),
+                                     rng.normal(size=3) * 0.003)
+        m.set_configuration(closed_hand(scenario), pose)
+        p_PQ = pose @ (rng.normal(size=3) * 0.03)
+        surface = m.nearest_surface_point(p_PQ)
+        m.plant_context()
+        query = m._query_port.Eval(m._scene_graph_context)
+        results = [r for r in query.ComputeSignedDistanceToPoint(p_PQ, 0.05)
+                   if r.id_G in object_ids]
+        if not results:
+            assert surface is None
+            continue
+        best = min(results, key=lambda r: abs(r.distance))
+        X_PG = query.GetPoseInWorld(best.id_G)
+        assert surface.distance == pytest.approx(best.distance, abs=1e-12)
+        np.testing.assert_allclose(surface.p_PN, X_PG @ best.p_GN, atol=1e-12)
+        np.testing.assert_allclose(surface.n_P, best.grad_W / np.linalg.norm(best.grad_W),
+                                   atol=1e-12)
+        checked += 1
+    assert checked >= 10
+
+
 def test_gravity_torques_are_expressed_in_the_palm_frame(model):
     """The palm faces down in this scenario, so +x_P (the way the fingers flex) points down:
     gravity flexes the fingers, and Drake's gravity torques on the proximal joints are

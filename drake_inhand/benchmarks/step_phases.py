@@ -17,7 +17,8 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``): the finger kinematics and gravity (compiled, ``hand_kinematics``),
   the link–object distances (compiled, ``convex_distance``; ``link_gaps`` is the flat
-  links' gaps of the update), and the surface points of re-anchoring (SceneGraph).
+  links' gaps of the update), and the surface points of re-anchoring (SceneGraph, on the
+  object alone).
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
 pass ends in the same state as the untimed ones (checked).
@@ -58,7 +59,7 @@ UPDATE_PARTS = (
     ("apply_correction", "update: correction, re-anchoring"),
 )
 # EstimatorModel methods the filter calls: compiled kinematics, gravity and distances, and
-# pydrake's point query (nearest_surface_point).
+# pydrake's point query on the object alone (nearest_surface_point).
 MODEL_CALLS = ("set_configuration", "place_object", "finger_points", "gravity_torques",
                "link_object_distances", "link_gaps", "nearest_surface_point", "R_PL")
 
