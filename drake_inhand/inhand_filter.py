@@ -612,6 +612,9 @@ class InHandFilter:
         # Re-anchoring queries the object's surface at its corrected pose.
         self.model.place_object(state.R_PO, state.p_PO)
         blocks = delta[6:].reshape(len(state.contacts), self.block)
+        if self.compiled:
+            self.correct_contacts(state, blocks, contacts)
+            return
         if self.force_dim == 3:
             forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
                                         self.config.friction_coefficient)
@@ -631,6 +634,21 @@ class InHandFilter:
                 contact.chart_travel += travel[i]
             elif not self.reanchor(state, i, contact.p_OCo + steps[i]):
                 contact.p_OCo = contact.p_OCo + steps[i]  # no surface there: the chart's point
+
+    def correct_contacts(self, state: FilterState, blocks: np.ndarray, contacts) -> None:
+        """``apply_correction``'s forces and anchors, compiled (``measurement_kernel``)."""
+        forces, moved, travel, in_chart = measurement_kernel.correct_contacts(
+            contact_forces(state), np.ascontiguousarray(blocks), gm.stacked(contacts, "T_O"),
+            gm.stacked(contacts, "p_OCo"),
+            np.array([c.chart_travel for c in state.contacts]),
+            self.config.friction_coefficient, REANCHOR_DISTANCE)
+        normal, travel, in_chart = forces[:, 0].tolist(), travel.tolist(), in_chart.tolist()
+        for i, contact in enumerate(state.contacts):
+            contact.force, contact.friction = normal[i], forces[i, 1:]
+            if in_chart[i]:
+                contact.p_OCo, contact.chart_travel = moved[i], travel[i]
+            elif not self.reanchor(state, i, moved[i]):
+                contact.p_OCo = moved[i]  # no surface there: the chart's point
 
     def reanchor(self, state: FilterState, i: int, p_OQ: np.ndarray) -> bool:
         """Contact i: s ← surface(s + T ξ), new normal and tangents, ξ ← 0; finger point by

@@ -195,6 +195,41 @@ def _level_edges(R_PO, n_O, J, edge_index, U_PG, J_omega, faces, cos_face, sin_l
 
 
 @numba.njit(cache=True)
+def correct_contacts(forces, blocks, T_O, p_OCo, chart_travel, mu, reanchor_distance):
+    """The contacts' part of the correction (``InHandFilter.apply_correction``): forces
+    [f_n, f_t] (n, 3) + their corrections, clamped to the friction cone
+    (``grasp_models.project_to_cone``); each anchor p_OCo (n, 3) moved by T_O ξ (T_O
+    (n, 3, 2), ξ the first two of blocks (n, 5)); and its travel in its chart, which stays
+    the chart while ``chart_travel`` + the move ≤ ``reanchor_distance`` (m). Returns the
+    forces, the moved anchors, the travels and whether each stays in its chart."""
+    n = forces.shape[0]
+    corrected = np.empty((n, 3))
+    moved = np.empty((n, 3))
+    travel = np.empty(n)
+    in_chart = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        f_n = max(forces[i, 0] + blocks[i, 2], 0.0)
+        f_1 = forces[i, 1] + blocks[i, 3]
+        f_2 = forces[i, 2] + blocks[i, 4]
+        tangential = np.sqrt(f_1 * f_1 + f_2 * f_2)
+        limit = mu * f_n
+        if tangential > limit:
+            scale = limit / max(tangential, 1e-300)
+            f_1 *= scale
+            f_2 *= scale
+        corrected[i, 0], corrected[i, 1], corrected[i, 2] = f_n, f_1, f_2
+        length2 = 0.0
+        for a in range(3):
+            step = T_O[i, a, 0] * blocks[i, 0] + T_O[i, a, 1] * blocks[i, 1]
+            moved[i, a] = p_OCo[i, a] + step
+            length2 += step * step
+        length = np.sqrt(length2)
+        in_chart[i] = chart_travel[i] + length <= reanchor_distance
+        travel[i] = chart_travel[i] + length
+    return corrected, moved, travel, in_chart
+
+
+@numba.njit(cache=True)
 def _cholesky(S):
     """Lower factor L of S = L Lᵀ, and False if S is not positive definite."""
     k = S.shape[0]
@@ -278,3 +313,5 @@ def warm_up() -> None:
                           True, np.zeros(1, dtype=np.int64), np.eye(3)[None],
                           np.zeros((1, 3, 1)), np.eye(3), 0.9, 0.2, 1.0)
     joseph(np.eye(1), np.zeros(1), np.eye(1), np.eye(1))
+    correct_contacts(one, np.zeros((1, BLOCK)), np.zeros((1, 3, 2)), one, np.zeros(1), 1.0,
+                     1.0)

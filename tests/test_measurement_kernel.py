@@ -183,3 +183,43 @@ def test_compiled_level_edges_equal_the_numpy_rows(brush, seed):
                                      strict=True):
         assert value.shape == expected.shape, name
         np.testing.assert_allclose(value, expected, rtol=1e-12, atol=1e-15, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_correction_equals_the_numpy_one(fingertip, seed):
+    """Forces into the friction cone, anchors moved in their charts or re-anchored on the
+    surface (travel past REANCHOR_DISTANCE), P's rows turned with them: the same both ways."""
+    scenario, model = fingertip
+    rng = np.random.default_rng(seed)
+    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    model.set_configuration(np.array(scenario.grasp.waypoints[-1].q), X_PO)
+    state = initial_state(X_PO, np.eye(6) * 1e-4, scenario.estimator)
+    links = list(rng.choice(len(model.link_names), 5, replace=False))
+    state.contacts, _ = random_contacts(model, rng, links)
+    for contact in state.contacts:
+        contact.chart_travel = float(rng.uniform(0.0, 1.5e-4))
+    for _ in state.contacts:
+        state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-4 * np.eye(filter_.block),
+                                         np.eye(filter_.block))
+    delta = rng.normal(size=state.P.shape[0]) * 1e-4
+    for i in range(5):  # ξ moves of 0.03–0.06 mm; normal forces, some pushed below zero
+        delta[6 + 5 * i: 8 + 5 * i] = rng.normal(size=2) * 3e-5
+        delta[8 + 5 * i] = rng.normal() * 2.0
+    delta[8] = -10.0  # the first contact's pushed below zero
+    after = []
+    for compiled in (True, False):
+        filter_.compiled = compiled
+        copy_ = copy.deepcopy(state)
+        filter_.apply_correction(copy_, delta, filter_.kinematics(copy_))
+        after.append(copy_)
+    compiled, reference = after
+    assert any(c.chart_travel == 0.0 for c in reference.contacts)  # re-anchored
+    assert any(c.chart_travel > 0.0 for c in reference.contacts)  # moved in the chart
+    assert any(c.force == 0.0 for c in reference.contacts)
+    for a, b in zip(compiled.contacts, reference.contacts, strict=True):
+        for name in ("force", "friction", "p_OCo", "n_O", "T_O", "chart_travel", "p_LCf"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-13,
+                                       atol=1e-16, err_msg=name)
+    np.testing.assert_allclose(compiled.P, reference.P, rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(compiled.R_PO, reference.R_PO, rtol=0, atol=1e-15)
