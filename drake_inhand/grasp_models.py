@@ -181,7 +181,7 @@ class ContactSet(list):
     def stacked(self, name: str) -> np.ndarray:
         cache = self.__dict__.setdefault("_stacked", {})
         if name not in cache:
-            cache[name] = np.stack([getattr(c, name) for c in self])
+            cache[name] = _stack([getattr(c, name) for c in self])
         return cache[name]
 
 
@@ -189,7 +189,13 @@ def stacked(contacts: Sequence[ContactKinematics], name: str) -> np.ndarray:
     """(n, ...) the field ``name`` of every contact (n ≥ 1)."""
     if isinstance(contacts, ContactSet):
         return contacts.stacked(name)
-    return np.stack([getattr(c, name) for c in contacts])
+    return _stack([getattr(c, name) for c in contacts])
+
+
+def _stack(arrays: list) -> np.ndarray:
+    """np.stack of equal-shaped float arrays in a third of its time (2 against 7 µs for ten
+    (3,) arrays); arrays of different shapes raise ValueError, as with np.stack."""
+    return np.array(arrays, dtype=float)
 
 
 def finger_points(contacts: Sequence[ContactKinematics]) -> np.ndarray:
@@ -211,7 +217,7 @@ def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | No
 def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -> int:
     if contacts:
         if isinstance(contacts, ContactSet):
-            # Its stacked J exists only if every contact's J has one shape (np.stack checks).
+            # Its stacked J exists only if every contact's J has one shape (_stack checks).
             m = contacts.stacked("J_PCf").shape[2]
         else:
             m = contacts[0].num_joints

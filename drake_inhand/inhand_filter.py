@@ -150,8 +150,11 @@ def _shallow_copy(value):
 
 def contact_forces(state: FilterState) -> np.ndarray:
     """(n, 3) each contact's [f_n, f_t1, f_t2] (N), friction along its T_O's columns."""
-    return np.column_stack([[c.force for c in state.contacts],
-                            np.array([c.friction for c in state.contacts]).reshape(-1, 2)])
+    forces = np.empty((len(state.contacts), 3))
+    if state.contacts:
+        forces[:, 0] = [c.force for c in state.contacts]
+        forces[:, 1:] = [c.friction for c in state.contacts]
+    return forces
 
 
 def initial_state(X_PO: RigidTransform, P_pose: np.ndarray, config: EstimatorConfig):
@@ -544,13 +547,11 @@ class InHandFilter:
             return gaps, p_PCw
         normals, _ = surface_at_pose(state, contacts)
         flat = np.flatnonzero(~sphere)
-        found = self.model.link_gaps([state.contacts[i].link for i in flat.tolist()])
-        n_P = np.array([gap.n_P for gap in found])
+        distance, p_PCw[flat], n_P = self.model.link_gap_arrays(
+            [state.contacts[i].link for i in flat.tolist()])
         # The anchor's normal, kept from the last re-anchoring, not this query's: with the
         # estimate penetrating, the direction of least penetration turns between faces.
-        gaps[flat] = np.array([gap.distance for gap in found]) * np.einsum(
-            "ki,ki->k", normals[flat], n_P)
-        p_PCw[flat] = [gap.p_PN for gap in found]
+        gaps[flat] = distance * np.einsum("ki,ki->k", normals[flat], n_P)
         for i, n_O in zip(flat.tolist(), n_P @ state.R_PO, strict=True):
             state.contacts[i].n_O_pair = n_O
         return gaps, p_PCw

@@ -149,7 +149,7 @@ class EstimatorModel:
         self.distance_fallbacks = 0
         if self._shapes is not None:
             # Compiled (or loaded from numba's cache) now, not inside the first step.
-            self._nearest_pairs(np.zeros(len(links), dtype=bool), 0.0)
+            self._nearest_arrays(np.zeros(len(links), dtype=bool), 0.0)
 
     def _shape_table(self, inspector):
         """The compiled distance query's shapes and its (object, link) pairs, or None when a
@@ -242,14 +242,14 @@ class EstimatorModel:
         if self._shapes is not None:
             asked = np.ones(len(self.link_names), dtype=bool)
             asked[list(skip)] = False
-            results = []
-            nearest = self._nearest_pairs(asked, max_distance)
+            distance, p_PCo, p_PCf, n_P = self._nearest_arrays(asked, max_distance)
             R_PB, p_PB = self._body_poses
-            for link, pair in sorted(nearest.items()):
-                distance, p_PCo, p_PCf, n_P = pair
+            results = []
+            for link in np.flatnonzero(asked & (distance <= max_distance)).tolist():
                 results.append(LinkObjectDistance(
-                    link=link, distance=distance, p_PCf=p_PCf,
-                    p_LCf=R_PB[link].T @ (p_PCf - p_PB[link]), p_PCo=p_PCo, n_P=n_P))
+                    link=link, distance=float(distance[link]), p_PCf=p_PCf[link],
+                    p_LCf=R_PB[link].T @ (p_PCf[link] - p_PB[link]), p_PCo=p_PCo[link],
+                    n_P=n_P[link]))
             return results
         self._skip_links(frozenset(skip))
         self.plant_context()
@@ -284,11 +284,9 @@ class EstimatorModel:
         distance, in P. Links in contact are answered too: neither query here is subject to
         the collision filters."""
         if self._shapes is not None:
-            asked = np.zeros(len(self.link_names), dtype=bool)
-            asked[links] = True
-            nearest = self._nearest_pairs(asked, np.inf)
-            return [SurfacePoint(nearest[link][1], nearest[link][3], nearest[link][0])
-                    for link in links]
+            distance, p_PN, n_P = self.link_gap_arrays(links)
+            return [SurfacePoint(p_PN[k], n_P[k], d)
+                    for k, d in enumerate(distance.tolist())]
         gaps = []
         for link in links:
             best = min((self._drake_pair(link_id, object_id)
@@ -297,10 +295,23 @@ class EstimatorModel:
             gaps.append(SurfacePoint(best[1], best[3], best[0]))
         return gaps
 
-    def _nearest_pairs(self, asked: np.ndarray, max_distance: float) -> dict:
-        """Per link where ``asked`` (a mask over the links), its nearest pair within
-        ``max_distance``: (distance, object witness p_PCo, link witness p_PCf, outward object
-        normal n_P), from the compiled query, or SceneGraph's where that failed."""
+    def link_gap_arrays(self, links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``link_gaps`` as arrays: signed distances (k,), surface points p_PN (k, 3) and
+        outward normals n_P (k, 3) of the k ``links``."""
+        if self._shapes is None:
+            gaps = self.link_gaps(links)
+            return (np.array([g.distance for g in gaps]), np.array([g.p_PN for g in gaps]),
+                    np.array([g.n_P for g in gaps]))
+        asked = np.zeros(len(self.link_names), dtype=bool)
+        asked[links] = True
+        distance, p_PCo, _, n_P = self._nearest_arrays(asked, np.inf)
+        return distance[links], p_PCo[links], n_P[links]
+
+    def _nearest_arrays(self, asked: np.ndarray, max_distance: float):
+        """Per link (asked, a mask over the links, or not), its nearest pair within
+        ``max_distance``: distance (L,) (inf where none, or not asked), object witness
+        p_PCo, link witness p_PCf and outward object normal n_P (L, 3), from the compiled
+        query, or SceneGraph's where that failed."""
         table, pairs, pair_ids = self._shapes
         if self._body_poses is None:
             R_PL, p_PL = self._kinematics.link_poses()
@@ -308,17 +319,15 @@ class EstimatorModel:
                                 np.concatenate([p_PL, self._p_PO[None]]))
         distance, a_P, b_P, n_P, failed = table.nearest(pairs, asked, *self._body_poses,
                                                         max_distance)
-        distances = distance.tolist()
-        best = {link: (distances[link], a_P[link], b_P[link], n_P[link])
-                for link in np.flatnonzero(distance <= max_distance).tolist()}
         if failed.any():
             for k in np.flatnonzero(failed).tolist():
                 self.distance_fallbacks += 1
                 link, link_id, object_id = pair_ids[k]
                 pair = self._drake_pair(link_id, object_id)
-                if pair[0] <= max_distance and (link not in best or pair[0] < best[link][0]):
-                    best[link] = pair
-        return best
+                if pair[0] <= max_distance and pair[0] < distance[link]:
+                    distance[link] = pair[0]
+                    a_P[link], b_P[link], n_P[link] = pair[1], pair[2], pair[3]
+        return distance, a_P, b_P, n_P
 
     def _drake_pair(self, link_id, object_id):
         """SceneGraph's closest points of one link geometry and one object geometry:
