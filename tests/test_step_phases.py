@@ -27,6 +27,7 @@ def test_phases_account_for_the_step(tmp_path, capsys):
     assert set(model) == set(step_phases.MODEL_CALLS)
     assert 0.0 < sum(model.values()) < total
     assert model["link_object_distances"] > 0.0 and model["finger_points"] > 0.0
+    assert model["link_gap_arrays"] > 0.0  # the thumb's distal link, a box, on the handle
     assert result["step_ms_median"] > 0.0
     assert "in EstimatorModel, all phases" in capsys.readouterr().out
 

@@ -16,7 +16,7 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
   correction, and "update: gain and covariance", the Joseph-form update and the gate.
 - Across all phases, the time inside the estimator's model of hand and object
   (``EstimatorModel``): the finger kinematics and gravity (compiled, ``hand_kinematics``),
-  the link–object distances (compiled, ``convex_distance``; ``link_gaps`` is the flat
+  the link–object distances (compiled, ``convex_distance``; ``link_gap_arrays`` is the flat
   links' gaps of the update), and the surface points of re-anchoring (SceneGraph, on the
   object alone).
 
@@ -61,7 +61,7 @@ UPDATE_PARTS = (
 # EstimatorModel methods the filter calls: compiled kinematics, gravity and distances, and
 # pydrake's point query on the object alone (nearest_surface_point).
 MODEL_CALLS = ("set_configuration", "place_object", "finger_points", "gravity_torques",
-               "link_object_distances", "link_gaps", "nearest_surface_point", "R_PL")
+               "link_object_distances", "link_gap_arrays", "nearest_surface_point", "R_PL")
 
 
 class PhaseTimers:
