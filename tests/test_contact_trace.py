@@ -1,0 +1,37 @@
+"""The contact trace: the replayed filter's contacts and pose error per step of a window."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drake_inhand.benchmarks import contact_trace
+
+
+def test_the_trace_lists_each_steps_error_and_contacts(tmp_path, capsys):
+    path = tmp_path / "trace.json"
+    assert contact_trace.main(["--scenario", "fingertip_grasp", "--seed", "0", "--duration",
+                               "1.0", "--start", "0.8", "--end", "1.0", "--json",
+                               str(path)]) == 0
+    trace = json.loads(path.read_text())
+    rows = trace["rows"]
+    # The estimator's 50 ms steps from 0.8 s to 1.0 s, each with the fingers on the brush.
+    assert [round(row["t"], 3) for row in rows] == [0.8, 0.85, 0.9, 0.95, 1.0]
+    for row in rows:
+        assert len(row["position_error_O_mm"]) == 3
+        assert all(sigma > 0.0 for sigma in row["position_sigma_O_mm"])
+        assert len(row["contacts"]) >= 2
+        for contact in row["contacts"]:
+            assert np.linalg.norm(contact["n_O"]) == pytest.approx(1.0, abs=1e-9)
+            assert contact["force_N"] >= 0.0
+    out = capsys.readouterr().out
+    assert "link_15.0" in out and "p_OCo" in out
+
+
+def test_a_window_without_steps_or_backwards_is_an_error(capsys):
+    assert contact_trace.main(["--scenario", "fingertip_grasp", "--duration", "0.2",
+                               "--start", "0.5", "--end", "0.6"]) == 2
+    assert "no estimator step in [0.5, 0.6] s" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        contact_trace.main(["--scenario", "fingertip_grasp", "--start", "2", "--end", "1"])
+    assert "--start (2.0) must not be after --end (1.0)" in capsys.readouterr().err
