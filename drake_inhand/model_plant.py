@@ -18,7 +18,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, GeometrySet, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.parsing import Parser, ProcessModelDirectives
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -26,7 +26,14 @@ from drake_inhand import models
 from drake_inhand.convex_distance import ShapeTable, convex_set
 from drake_inhand.hand_kinematics import HandKinematics
 from drake_inhand.scenario import Scenario
-from drake_inhand.simulation import HAND, OBJECT, collision_bodies, hand_directives, hand_joints
+from drake_inhand.simulation import (
+    HAND,
+    OBJECT,
+    collision_bodies,
+    hand_directives,
+    hand_joints,
+    object_directive,
+)
 
 
 def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
@@ -144,7 +151,7 @@ class EstimatorModel:
         self._R_PO, self._p_PO = np.eye(3), np.zeros(3)
         self._body_poses = None
         self._shapes = self._shape_table(inspector) if compiled_distances else None
-        self._surface = _ObjectSurface(scenario.object.model, scenario.object.body)
+        self._surface = _ObjectSurface(scenario)
         # Pairs the compiled query could not answer, asked of SceneGraph instead.
         self.distance_fallbacks = 0
         if self._shapes is not None:
@@ -377,23 +384,22 @@ class _ObjectSurface:
     object's geometries only (28 µs against 134 µs on the bottle, 3 µs against 114 µs on the
     brush)."""
 
-    def __init__(self, url: str, body: str):
+    def __init__(self, scenario: Scenario):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
         parser = Parser(plant)
         models.configure_parser(parser)
-        (instance,) = parser.AddModels(url=url)
+        # Loaded as the hand's model loads it, its body frame O at the world's origin.
+        ProcessModelDirectives(ModelDirectives(
+            directives=[object_directive(scenario, RigidTransform())]), parser)
         plant.Finalize()
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
-        # The body frame is O: at the origin, whatever the model's default pose.
-        plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(self._context),
-                              plant.GetBodyByName(body, instance), RigidTransform())
         self._query = scene_graph.get_query_output_port().Eval(
             scene_graph.GetMyContextFromRoot(self._context))
+        body = plant.GetBodyByName(scenario.object.body, plant.GetModelInstanceByName(OBJECT))
         self._X_OG = {g: self._query.GetPoseInWorld(g).GetAsMatrix34()
-                      for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(
-                          body, instance))}
+                      for g in plant.GetCollisionGeometriesForBody(body)}
 
     def nearest(self, p_OQ: np.ndarray, threshold: float) -> SurfacePoint | None:
         """``EstimatorModel.nearest_surface_point`` in O: point, normal and distance."""

@@ -47,15 +47,20 @@ OBJECT = "object"
 
 def hand_directives(scenario: Scenario, X_WP: RigidTransform, X_WO: RigidTransform):
     """Model directives: the hand welded at ``X_WP``, the object free at ``X_WO``."""
-    hand, obj = scenario.hand, scenario.object
+    hand = scenario.hand
     return ModelDirectives(directives=[
         ModelDirective(add_model=AddModel(file=hand.model, name=HAND)),
         ModelDirective(add_weld=AddWeld(
             parent="world", child=f"{HAND}::{hand.palm_body}", X_PC=Transform(X_WP))),
-        ModelDirective(add_model=AddModel(
-            file=obj.model, name=OBJECT,
-            default_free_body_pose={obj.body: Transform(X_WO)})),
+        object_directive(scenario, X_WO),
     ])
+
+
+def object_directive(scenario: Scenario, X_WO: RigidTransform) -> ModelDirective:
+    """The directive that adds the scenario's object, free at ``X_WO``."""
+    obj = scenario.object
+    return ModelDirective(add_model=AddModel(
+        file=obj.model, name=OBJECT, default_free_body_pose={obj.body: Transform(X_WO)}))
 
 
 def hand_joints(plant, hand_instance) -> list:
