@@ -18,7 +18,8 @@ def test_the_trace_lists_each_steps_error_and_contacts(tmp_path, capsys):
     # The estimator's 50 ms steps from 0.8 s to 1.0 s, each with the fingers on the brush.
     assert [round(row["t"], 3) for row in rows] == [0.8, 0.85, 0.9, 0.95, 1.0]
     for row in rows:
-        assert len(row["position_error_O_mm"]) == 3
+        assert len(row["position_error_O_mm"]) == 3 and len(row["rotation_error_O_deg"]) == 3
+        assert all(sigma > 0.0 for sigma in row["rotation_sigma_O_deg"])
         assert all(sigma > 0.0 for sigma in row["position_sigma_O_mm"])
         assert len(row["contacts"]) >= 2
         for contact in row["contacts"]:

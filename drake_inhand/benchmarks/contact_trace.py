@@ -7,9 +7,10 @@ anchor and normal moved the estimate where no contact should tell it anything.
 One seeded run (as ``drake-inhand evaluate`` runs it) with the estimator in the loop; its
 logged samples are then fed again, at the estimator's own stamps, to a fresh
 ``InHandFilter``, which must end where the loop's estimator did (checked to 1e-9). Per step
-from ``--start`` to ``--end`` (s): the position error along x_O, y_O, z_O and the filter's
-1σ there (mm), and per held contact its link, its anchor p_OCo (mm) and normal n_O in O,
-and its normal force (N).
+from ``--start`` to ``--end`` (s): the pose error along and about x_O, y_O, z_O and the
+filter's 1σ there (mm, degrees), and per held contact its link, its anchor p_OCo (mm) and
+normal n_O in O, and its normal force (N). ``--fault`` runs one of the bench's sensor
+fault cases (``bench_cases.FAULT_CASES``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.bench_cases import FAULT_CASES
 from drake_inhand.evaluate import RunJob, job_scenario
 from drake_inhand.scenario import scenario_names
 
@@ -64,6 +66,9 @@ def trace(job: RunJob, start: float, end: float) -> list[dict]:
             "position_error_O_mm": (1e3 * R_OP @ error[:3]).tolist(),
             "position_sigma_O_mm": (1e3 * np.sqrt(np.diag(R_OP @ state.P[:3, :3] @ R_OP.T))
                                     ).tolist(),
+            "rotation_error_O_deg": np.degrees(R_OP @ error[3:]).tolist(),
+            "rotation_sigma_O_deg": np.degrees(np.sqrt(np.diag(R_OP @ state.P[3:6, 3:6]
+                                                               @ R_OP.T))).tolist(),
             "contacts": [{"link": model.link_names[c.link], "p_OCo_mm": (1e3 * c.p_OCo).tolist(),
                           "n_O": np.asarray(c.n_O).tolist(), "force_N": float(c.force)}
                          for c in state.contacts],
@@ -77,8 +82,11 @@ def trace(job: RunJob, start: float, end: float) -> list[dict]:
 
 def format_row(row: dict) -> str:
     error, sigma = row["position_error_O_mm"], row["position_sigma_O_mm"]
-    head = (f"t={row['t']:.3f} s  error O (mm) {error[0]:+6.1f} {error[1]:+6.1f} "
-            f"{error[2]:+6.1f}  1σ {sigma[0]:4.1f} {sigma[1]:4.1f} {sigma[2]:4.1f}")
+    turn, turn_sigma = row["rotation_error_O_deg"], row["rotation_sigma_O_deg"]
+    head = (f"t={row['t']:.3f} s  error along O (mm) {error[0]:+6.1f} {error[1]:+6.1f} "
+            f"{error[2]:+6.1f}  1σ {sigma[0]:4.1f} {sigma[1]:4.1f} {sigma[2]:4.1f}  "
+            f"about O (°) {turn[0]:+5.1f} {turn[1]:+5.1f} {turn[2]:+5.1f}  1σ "
+            f"{turn_sigma[0]:4.1f} {turn_sigma[1]:4.1f} {turn_sigma[2]:4.1f}")
     lines = [head]
     for c in row["contacts"]:
         p, n = c["p_OCo_mm"], c["n_O"]
@@ -98,6 +106,8 @@ def main(argv=None) -> int:
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--exact-start", action="store_true",
                         help="start the estimate at the true pose")
+    parser.add_argument("--fault", default="clean", choices=sorted(FAULT_CASES),
+                        help="one of the bench's sensor fault cases (default: clean)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     if not args.start <= args.end:
@@ -105,7 +115,8 @@ def main(argv=None) -> int:
     if args.duration is not None and args.duration <= 0:
         parser.error(f"--duration must be positive, got {args.duration}")
     job = RunJob(args.scenario, args.seed, duration=args.duration,
-                 exact_start=args.exact_start)
+                 exact_start=args.exact_start, faults=FAULT_CASES[args.fault][1],
+                 label=args.fault)
     rows = trace(job, args.start, args.end)
     if not rows:
         print(f"{args.scenario} seed {args.seed}: no estimator step in "
@@ -116,8 +127,8 @@ def main(argv=None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"scenario": args.scenario, "seed": args.seed,
-                                         "exact_start": args.exact_start, "rows": rows},
-                                        indent=1))
+                                         "fault": args.fault, "exact_start": args.exact_start,
+                                         "rows": rows}, indent=1))
         print(f"numbers: {args.json}")
     return 0
 
