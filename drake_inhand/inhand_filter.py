@@ -67,6 +67,9 @@ class ContactEvent:
     kind: str  # "added" or "removed"
     link: str
     weight: float
+    # Why a contact was removed: "weight" (25), "released" (its finger carried no load for
+    # release_delay), "detached" (its gap beyond detection_distance); joined by "+".
+    reason: str = ""
 
 
 @dc.dataclass
@@ -726,8 +729,12 @@ class InHandFilter:
             released = (contact.unsupported_since is not None
                         and t - contact.unsupported_since >= self.config.release_delay)
             detached = gaps[i] > self.config.detection_distance
-            if cd.should_remove(weights[i], rho_minus) or released or detached:
-                self.log_event(state, t, "removed", contact.link, weights[i])
+            reasons = [name for name, holds in (("weight", cd.should_remove(weights[i],
+                                                                             rho_minus)),
+                                                 ("released", released),
+                                                 ("detached", detached)) if holds]
+            if reasons:
+                self.log_event(state, t, "removed", contact.link, weights[i], "+".join(reasons))
             else:
                 keep.append(i)
         if len(keep) == len(state.contacts):
@@ -790,6 +797,7 @@ class InHandFilter:
         G[:, :6] = gm.anchor_sensitivity(state.R_PO, contact.p_OCo, contact.T_O)
         return G
 
-    def log_event(self, state: FilterState, t: float, kind: str, link: int, weight: float):
-        event = ContactEvent(t, kind, self.model.link_names[link], float(weight))
+    def log_event(self, state: FilterState, t: float, kind: str, link: int, weight: float,
+                  reason: str = ""):
+        event = ContactEvent(t, kind, self.model.link_names[link], float(weight), reason)
         state.recent_events = (state.recent_events + [event])[-RECENT_EVENTS:]

@@ -11,13 +11,13 @@ from drake_inhand.benchmarks import contact_trace
 def test_the_trace_lists_each_steps_error_and_contacts(tmp_path, capsys):
     path = tmp_path / "trace.json"
     assert contact_trace.main(["--scenario", "fingertip_grasp", "--seed", "0", "--duration",
-                               "1.0", "--start", "0.8", "--end", "1.0", "--json",
+                               "1.0", "--start", "0.5", "--end", "1.0", "--json",
                                str(path)]) == 0
     trace = json.loads(path.read_text())
     rows = trace["rows"]
-    # The estimator's 50 ms steps from 0.8 s to 1.0 s, each with the fingers on the brush.
-    assert [round(row["t"], 3) for row in rows] == [0.8, 0.85, 0.9, 0.95, 1.0]
-    for row in rows:
+    # The estimator's 50 ms steps from 0.5 s to 1.0 s; the fingers are on the brush by 0.8 s.
+    assert [round(row["t"], 3) for row in rows] == [round(0.5 + 0.05 * k, 3) for k in range(11)]
+    for row in rows[6:]:
         assert len(row["position_error_O_mm"]) == 3 and len(row["rotation_error_O_deg"]) == 3
         assert all(sigma > 0.0 for sigma in row["rotation_sigma_O_deg"])
         assert all(sigma > 0.0 for sigma in row["position_sigma_O_mm"])
@@ -25,6 +25,9 @@ def test_the_trace_lists_each_steps_error_and_contacts(tmp_path, capsys):
         for contact in row["contacts"]:
             assert np.linalg.norm(contact["n_O"]) == pytest.approx(1.0, abs=1e-9)
             assert contact["force_N"] >= 0.0
+    # Contacts come while the fingers close: each added one is listed at its step.
+    added = [e for row in rows for e in row["events"] if e["kind"] == "added"]
+    assert len(added) >= 2 and all(e["reason"] == "" and e["weight"] > 0.0 for e in added)
     out = capsys.readouterr().out
     assert "link_15.0" in out and "p_OCo" in out
 

@@ -551,12 +551,16 @@ def test_a_loaded_contact_whose_finger_left_the_object_is_removed():
             state.contacts[0].T_O, n_O)])
         tau_ext = np.zeros(model.num_joints)
         tau_ext[:4] = 0.15
-        return len(filter_.drop_contacts(state, 1.0, contacts, tau_ext))
+        return len(filter_.drop_contacts(state, 1.0, contacts, tau_ext)), state.recent_events
 
     assert config.detection_distance < 0.008
     assert cd.contact_weight(3.0, 0.008, config.d_floor) > config.rho_minus
-    assert remaining(0.001) == 1
-    assert remaining(0.008) == 0
+    assert remaining(0.001) == (1, [])
+    left, events = remaining(0.008)
+    assert left == 0
+    (event,) = events  # the removal says why: not its weight, nor a release
+    assert (event.kind, event.link, event.reason) == ("removed", model.link_names[3],
+                                                      "detached")
 
 
 def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_grasp,

@@ -9,8 +9,9 @@ logged samples are then fed again, at the estimator's own stamps, to a fresh
 ``InHandFilter``, which must end where the loop's estimator did (checked to 1e-9). Per step
 from ``--start`` to ``--end`` (s): the pose error along and about x_O, y_O, z_O and the
 filter's 1σ there (mm, degrees), and per held contact its link, its anchor p_OCo (mm) and
-normal n_O in O, and its normal force (N). ``--fault`` runs one of the bench's sensor
-fault cases (``bench_cases.FAULT_CASES``).
+normal n_O in O, and its normal force (N); the contacts added and removed at the step,
+with the removal's reason. ``--fault`` runs one of the bench's sensor fault cases
+(``bench_cases.FAULT_CASES``).
 """
 
 from __future__ import annotations
@@ -72,6 +73,8 @@ def trace(job: RunJob, start: float, end: float) -> list[dict]:
             "contacts": [{"link": model.link_names[c.link], "p_OCo_mm": (1e3 * c.p_OCo).tolist(),
                           "n_O": np.asarray(c.n_O).tolist(), "force_N": float(c.force)}
                          for c in state.contacts],
+            "events": [{"kind": e.kind, "link": e.link, "weight": e.weight, "reason": e.reason}
+                       for e in state.recent_events if e.time == t],
         })
     final = estimate.X_PO[-1]
     if not np.allclose(state.X_PO.GetAsMatrix4(), final, rtol=0.0, atol=REPLAY_TOLERANCE):
@@ -88,6 +91,9 @@ def format_row(row: dict) -> str:
             f"about O (°) {turn[0]:+5.1f} {turn[1]:+5.1f} {turn[2]:+5.1f}  1σ "
             f"{turn_sigma[0]:4.1f} {turn_sigma[1]:4.1f} {turn_sigma[2]:4.1f}")
     lines = [head]
+    for e in row["events"]:
+        lines.append(f"    {e['kind']} {e['link']} (weight {e['weight']:.1f} N/√m"
+                     + (f", {e['reason']})" if e["reason"] else ")"))
     for c in row["contacts"]:
         p, n = c["p_OCo_mm"], c["n_O"]
         lines.append(f"    {c['link']:<14} p_OCo ({p[0]:+6.1f}, {p[1]:+6.1f}, {p[2]:+6.1f}) mm"
