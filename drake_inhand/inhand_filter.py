@@ -643,7 +643,7 @@ class InHandFilter:
         """``apply_correction``'s forces and anchors, compiled (``measurement_kernel``)."""
         forces, moved, travel, in_chart = measurement_kernel.correct_contacts(
             contact_forces(state), np.ascontiguousarray(blocks), gm.stacked(contacts, "T_O"),
-            gm.stacked(contacts, "p_OCo"),
+            np.array([c.p_OCo for c in state.contacts]),
             np.array([c.chart_travel for c in state.contacts]),
             self.config.friction_coefficient, REANCHOR_DISTANCE)
         normal, travel, in_chart = forces[:, 0].tolist(), travel.tolist(), in_chart.tolist()
@@ -729,12 +729,11 @@ class InHandFilter:
             released = (contact.unsupported_since is not None
                         and t - contact.unsupported_since >= self.config.release_delay)
             detached = gaps[i] > self.config.detection_distance
-            reasons = [name for name, holds in (("weight", cd.should_remove(weights[i],
-                                                                             rho_minus)),
-                                                 ("released", released),
-                                                 ("detached", detached)) if holds]
-            if reasons:
-                self.log_event(state, t, "removed", contact.link, weights[i], "+".join(reasons))
+            weak = cd.should_remove(weights[i], rho_minus)
+            if weak or released or detached:
+                reason = "+".join(name for name, holds in (
+                    ("weight", weak), ("released", released), ("detached", detached)) if holds)
+                self.log_event(state, t, "removed", contact.link, weights[i], reason)
             else:
                 keep.append(i)
         if len(keep) == len(state.contacts):
