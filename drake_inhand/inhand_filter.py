@@ -718,7 +718,9 @@ class InHandFilter:
         # the torques cannot see, e.g. friction that cancels in Jᵀλ, would keep it alive).
         chains = np.abs(J).sum(axis=1) > 0.0  # (n, m): the joints that move each contact
         finger_load = np.sqrt(np.einsum("km,m->k", chains, tau_ext**2))
-        unsupported = finger_load < self.config.release_torque
+        # Python lists: the loop below reads one entry of each per contact.
+        unsupported = (finger_load < self.config.release_torque).tolist()
+        gaps, weights = gaps.tolist(), weights.tolist()
         keep = []
         for i, contact in enumerate(state.contacts):
             if not unsupported[i]:
