@@ -61,13 +61,18 @@ def lone_contacts(chains: np.ndarray) -> np.ndarray:
     return np.count_nonzero((chains[:, None, :] & chains[None, :, :]).any(axis=2), axis=1) <= 1
 
 
+def box_axes(model, link: int) -> np.ndarray:
+    """U_PG (3, 3): box link ``link``'s axes (columns) in P at the model's configuration."""
+    return model.R_PL(link) @ model.link_boxes[link]
+
+
 def link_face(model, link: int, n_O: np.ndarray):
     """The face normal (3,) in O under box link ``link``'s contact of normal n_O (3,) and
     the link box's axes U_PG (3, 3) in P at the model's configuration, or None on an edge."""
     face = face_normal(n_O, model.object_face_normals)
     if face is None:
         return None
-    return face, model.R_PL(link) @ model.link_boxes[link]
+    return face, box_axes(model, link)
 
 
 def link_rows(model, link: int, n_O: np.ndarray, R_PO: np.ndarray, max_angle: float):

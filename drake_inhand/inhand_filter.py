@@ -473,7 +473,7 @@ class InHandFilter:
             return self._no_edges
         links = [state.contacts[i].link for i in index]
         return (np.array(index, dtype=np.int64),
-                np.array([self.model.R_PL(link) @ self.model.link_boxes[link] for link in links]),
+                np.array([edge_alignment.box_axes(self.model, link) for link in links]),
                 np.array([self.model.angular_jacobian(link) for link in links]))
 
     def contact_measurement(self, state: FilterState, tau_ext: np.ndarray, contacts,

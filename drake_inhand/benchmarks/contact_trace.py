@@ -37,7 +37,7 @@ def trace(job: RunJob, start: float, end: float) -> list[dict]:
     from pydrake.math import RigidTransform
 
     from drake_inhand.inhand_filter import InHandFilter, initial_state
-    from drake_inhand.metrics import tangent_error
+    from drake_inhand.metrics import object_frame_errors
     from drake_inhand.model_plant import EstimatorModel
     from drake_inhand.simulate import run_simulation
     from drake_inhand.simulation import initial_pose_covariance
@@ -59,17 +59,9 @@ def trace(job: RunJob, start: float, end: float) -> list[dict]:
                      log.tau[k, columns])
         if not start <= t <= end:
             continue
-        X_true = log.X_PO_true[k]
-        R_OP = X_true[:3, :3].T
-        error = tangent_error(X_true, state.X_PO.GetAsMatrix4())
         rows.append({
             "t": float(t),
-            "position_error_O_mm": (1e3 * R_OP @ error[:3]).tolist(),
-            "position_sigma_O_mm": (1e3 * np.sqrt(np.diag(R_OP @ state.P[:3, :3] @ R_OP.T))
-                                    ).tolist(),
-            "rotation_error_O_deg": np.degrees(R_OP @ error[3:]).tolist(),
-            "rotation_sigma_O_deg": np.degrees(np.sqrt(np.diag(R_OP @ state.P[3:6, 3:6]
-                                                               @ R_OP.T))).tolist(),
+            **object_frame_errors(log.X_PO_true[k], state.X_PO.GetAsMatrix4(), state.P[:6, :6]),
             "contacts": [{"link": model.link_names[c.link], "p_OCo_mm": (1e3 * c.p_OCo).tolist(),
                           "n_O": np.asarray(c.n_O).tolist(), "force_N": float(c.force)}
                          for c in state.contacts],
