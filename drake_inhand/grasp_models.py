@@ -193,8 +193,9 @@ def stacked(contacts: Sequence[ContactKinematics], name: str) -> np.ndarray:
 
 
 def _stack(arrays: list) -> np.ndarray:
-    """np.stack of equal-shaped float arrays in a third of its time (2 against 7 µs for ten
-    (3,) arrays); arrays of different shapes raise ValueError, as with np.stack."""
+    """np.stack of equal-shaped float arrays, without np.stack's per-call overhead (a few µs
+    on the filter's small arrays); arrays of different shapes raise ValueError, as with
+    np.stack."""
     return np.array(arrays, dtype=float)
 
 

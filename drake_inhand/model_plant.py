@@ -381,8 +381,8 @@ class _ObjectSurface:
     """The object alone, at rest in its own frame O, for point queries: a re-anchoring asks
     one point, and the hand's model would first update every link's pose (pydrake), then
     measure the point against the links too. Here a query costs the point's distance to the
-    object's geometries only (28 µs against 134 µs on the bottle, 3 µs against 114 µs on the
-    brush)."""
+    object's geometries only (``benchmarks.step_phases``: the power grasp's surface queries
+    went from 83 to 35 µs a step)."""
 
     def __init__(self, scenario: Scenario):
         builder = DiagramBuilder()
