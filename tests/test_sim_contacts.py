@@ -30,7 +30,10 @@ def test_each_simulated_contact_is_listed_with_the_models_gap(tmp_path, capsys):
         assert np.linalg.norm(c["n_O"]) == pytest.approx(1.0, abs=1e-9)
     thumb = next(c for c in contacts if c["link"] == "link_15.0")
     assert thumb["n_O"] == pytest.approx([0.0, 0.0, -1.0], abs=0.01)  # the handle's bottom
-    assert "| 1.00 | link_15.0 |" in capsys.readouterr().out
+    # The pair's point is midway between the surfaces: half the depth above that face, which
+    # is 11 mm below O (the handle is 22 mm high).
+    assert thumb["p_OC_mm"][2] == pytest.approx(-11.0 + thumb["depth_mm"] / 2, abs=0.05)
+    assert "| 1.000 | link_15.0 |" in capsys.readouterr().out
 
 
 def test_times_must_increase():

@@ -14,7 +14,7 @@ Per time (s) and per link touching the object: the point pair's depth (mm), the 
 model's signed distance between that link and the object at the simulator's joint angles and
 object pose (mm, negative inside: −depth where the two geometries agree), the normal and
 tangential force (N), the separation speed along the normal (mm/s) and the object's outward
-normal in O.
+normal in O, and the contact point C (the pair's midpoint) in O (mm).
 """
 
 from __future__ import annotations
@@ -74,6 +74,7 @@ def sample(name: str, times: list[float]) -> list[dict]:
                 "normal_force_N": normal,
                 "tangential_force_N": float(np.linalg.norm(f_W - (f_W @ n_W) * n_W)),
                 "separation_speed_mm_s": 1e3 * info.separation_speed(),
+                "p_OC_mm": (1e3 * (X_WO.inverse() @ info.contact_point())).tolist(),
                 "n_O": (X_WO.rotation().inverse() @ n_W).tolist()})
         rows.append({"t": float(t), "contacts": sorted(contacts, key=lambda c: c["link"])})
     return rows
@@ -81,13 +82,15 @@ def sample(name: str, times: list[float]) -> list[dict]:
 
 def format_rows(rows: list[dict]) -> str:
     lines = ["| t (s) | link | depth (mm) | model gap (mm) | f_n (N) | |f_t| (N) "
-             "| separation speed (mm/s) | n_O |", "|---|---|---|---|---|---|---|---|"]
+             "| separation speed (mm/s) | p_OC (mm) | n_O |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         for c in row["contacts"]:
-            n = c["n_O"]
-            lines.append(f"| {row['t']:.2f} | {c['link']} | {c['depth_mm']:.2f} | "
+            n, p = c["n_O"], c["p_OC_mm"]
+            lines.append(f"| {row['t']:.3f} | {c['link']} | {c['depth_mm']:.2f} | "
                          f"{c['model_gap_mm']:+.2f} | {c['normal_force_N']:.2f} | "
                          f"{c['tangential_force_N']:.2f} | {c['separation_speed_mm_s']:+.1f} | "
+                         f"({p[0]:+.1f}, {p[1]:+.1f}, {p[2]:+.1f}) | "
                          f"({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}) |")
     return "\n".join(lines)
 
