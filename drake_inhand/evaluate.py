@@ -38,8 +38,9 @@ PAPER = {
 
 # The per-axis errors and σ's (metrics.object_frame_errors) the axes table shows.
 AXIS_KEYS = ("final_rotation_error_O_deg", "final_rotation_sigma_O_deg",
-             "no_tracking_rotation_error_O_deg", "final_position_error_O_mm",
-             "final_position_sigma_O_mm", "no_tracking_position_error_O_mm")
+             "vision_rotation_error_O_deg", "no_tracking_rotation_error_O_deg",
+             "final_position_error_O_mm", "final_position_sigma_O_mm",
+             "vision_position_error_O_mm", "no_tracking_position_error_O_mm")
 
 
 def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
@@ -208,8 +209,8 @@ def median_table(summaries: list) -> dict:
 
 
 def format_axes_table(table: dict) -> str:
-    """Where the final error lies: per axis of the object frame O, EKF |error| (its 1σ) and
-    no tracking, medians over seeds."""
+    """Where the final error lies: per axis of the object frame O, EKF |error| (its 1σ), the
+    initial estimate's |error| and no tracking's, medians over seeds."""
     def with_sigmas(errors, sigmas, unit):
         pairs = zip(errors, sigmas, strict=True)
         return ", ".join(f"{e:.1f} ({s:.1f})" for e, s in pairs) + f" {unit}"
@@ -217,16 +218,18 @@ def format_axes_table(table: dict) -> str:
     def plain(errors, unit):
         return ", ".join(f"{e:.1f}" for e in errors) + f" {unit}"
 
-    lines = ["| scenario | about x_O, y_O, z_O: EKF (1σ) | no tracking "
-             "| along x_O, y_O, z_O: EKF (1σ) | no tracking |",
-             "|---|---|---|---|---|"]
+    lines = ["| scenario | about x_O, y_O, z_O: EKF (1σ) | vision | no tracking "
+             "| along x_O, y_O, z_O: EKF (1σ) | vision | no tracking |",
+             "|---|---|---|---|---|---|---|"]
     for name, row in table.items():
         if "axes" not in row:
             continue
         a = row["axes"]
         cells = [with_sigmas(a["final_rotation_error_O_deg"], a["final_rotation_sigma_O_deg"], "°"),
+                 plain(a["vision_rotation_error_O_deg"], "°"),
                  plain(a["no_tracking_rotation_error_O_deg"], "°"),
                  with_sigmas(a["final_position_error_O_mm"], a["final_position_sigma_O_mm"], "mm"),
+                 plain(a["vision_position_error_O_mm"], "mm"),
                  plain(a["no_tracking_position_error_O_mm"], "mm")]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -314,7 +317,8 @@ def main(argv=None) -> int:
           "tilt.")
     print(format_table(table))
     print("\nWhere the final error lies, per axis of the object frame O (medians of |error| and"
-          " of the filter's 1σ; about a symmetry axis, the spin, which is not estimated):")
+          " of the filter's 1σ; vision: the initial estimate's error; about a symmetry axis, the"
+          " spin, which is not estimated):")
     print(format_axes_table(table))
     print(f"\nContacts held where the simulator has none, in more than "
           f"{100 * FALSE_CONTACT_SHARE:.0f} % of a run's steps:")

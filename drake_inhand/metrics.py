@@ -271,6 +271,11 @@ def _tracking_errors(X_PO_true, index, X_PO_est, P_pose, X_PO_init, axis_O) -> d
     summary |= {f"final_{key}": value for key, value in
                 object_frame_errors(truth[-1], X_PO_est[-1], P_pose[-1]).items()}
     if X_PO_init is not None:
+        # The initial estimate's own error at the filter's first step: along an axis of O that
+        # no contact observes, the best a filter can do is keep it.
+        vision_O = object_frame_errors(truth[0], X_PO_init, np.zeros((6, 6)))
+        summary["vision_position_error_O_mm"] = vision_O["position_error_O_mm"]
+        summary["vision_rotation_error_O_deg"] = vision_O["rotation_error_O_deg"]
         still_O = object_frame_errors(X_PO_true[-1], X_PO_init, np.zeros((6, 6)))
         summary["no_tracking_position_error_O_mm"] = still_O["position_error_O_mm"]
         summary["no_tracking_rotation_error_O_deg"] = still_O["rotation_error_O_deg"]

@@ -56,9 +56,11 @@ def test_the_axes_table_shows_per_axis_medians_of_the_error_sizes():
         run["estimator"] |= {
             "final_rotation_error_O_deg": [roll, 1.0, -2.0],
             "final_rotation_sigma_O_deg": [20.0, 5.0, 4.0],
+            "vision_rotation_error_O_deg": [0.5, -0.5, 0.5 * seed],
             "no_tracking_rotation_error_O_deg": [-3.0, 2.0, 1.0],
             "final_position_error_O_mm": [4.0, -1.0, 0.5],
             "final_position_sigma_O_mm": [20.0, 2.0, 3.0],
+            "vision_position_error_O_mm": [-5.0, 1.0, seed],
             "no_tracking_position_error_O_mm": [-6.0, 9.0, 1.0],
         }
         runs.append(run)
@@ -66,7 +68,9 @@ def test_the_axes_table_shows_per_axis_medians_of_the_error_sizes():
     assert table["fingertip_grasp"]["axes"]["final_rotation_error_O_deg"] == [9.0, 1.0, 2.0]
     assert "axes" not in table["power_grasp"]  # a run without the per-axis keys
     text = format_axes_table(table)
-    assert "| fingertip_grasp | 9.0 (20.0), 1.0 (5.0), 2.0 (4.0) ° | 3.0, 2.0, 1.0 ° " in text
+    assert ("| fingertip_grasp | 9.0 (20.0), 1.0 (5.0), 2.0 (4.0) ° | 0.5, 0.5, 0.5 ° "
+            "| 3.0, 2.0, 1.0 ° | 4.0 (20.0), 1.0 (2.0), 0.5 (3.0) mm | 5.0, 1.0, 1.0 mm "
+            "| 6.0, 9.0, 1.0 mm |") in text
     assert "power_grasp" not in text
 
 

@@ -141,3 +141,24 @@ def test_false_contacts_name_the_scored_links_held_without_a_true_contact():
         link_names=["a", "b", "c"])
     assert summary["false_contacts"] == {"b": 0.5}
     assert summary["contact_precision"] == pytest.approx(5 / 7)
+
+
+def test_start_error_is_the_initial_estimates_error_in_the_true_object_frame():
+    # The object turns 30° about z_P; the estimate follows it but keeps the start's 4 mm
+    # offset along the object's own x_O, as along an axis that no contact observes.
+    t = np.arange(3) * 0.05
+    X_true = [RigidTransform(RotationMatrix.MakeZRotation(a), [0.0, 0.02 * a, 0.0])
+              for a in np.radians([0.0, 15.0, 30.0])]
+    offset = RigidTransform([4e-3, 0.0, 0.0])
+    X_est = np.array([(X @ offset).GetAsMatrix4() for X in X_true])
+    X_init = X_est[0]
+    summary = metrics.estimator_metrics(
+        t, X_est, np.tile(np.eye(6), (3, 1, 1)), np.zeros((3, 1), bool), np.full(3, 1e-3), {},
+        truth_t=t, X_PO_true=np.array([X.GetAsMatrix4() for X in X_true]), X_PO_init=X_init)
+    np.testing.assert_allclose(summary["vision_position_error_O_mm"], [-4.0, 0.0, 0.0],
+                               atol=1e-9)
+    np.testing.assert_allclose(summary["final_position_error_O_mm"],
+                               summary["vision_position_error_O_mm"], atol=1e-9)
+    np.testing.assert_allclose(summary["vision_rotation_error_O_deg"], 0.0, atol=1e-9)
+    # No tracking ends further off: the start's offset plus the motion.
+    assert summary["no_tracking_position_error_mm"] > 10.0
