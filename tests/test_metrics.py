@@ -143,7 +143,7 @@ def test_false_contacts_name_the_scored_links_held_without_a_true_contact():
     assert summary["contact_precision"] == pytest.approx(5 / 7)
 
 
-def test_start_error_is_the_initial_estimates_error_in_the_true_object_frame():
+def test_vision_error_is_the_initial_estimates_error_in_the_true_object_frame():
     # The object turns 30° about z_P; the estimate follows it but keeps the start's 4 mm
     # offset along the object's own x_O, as along an axis that no contact observes.
     t = np.arange(3) * 0.05
