@@ -7,13 +7,27 @@ import json
 import sys
 from pathlib import Path
 
+from drake_inhand.evaluation.bench import main as bench_main
+from drake_inhand.evaluation.evaluate import main as evaluate_main
+from drake_inhand.evaluation.plots import plot_run
+from drake_inhand.logs.joint_map import load_joint_map
+from drake_inhand.logs.native import save_native_log
+from drake_inhand.logs.open_log import open_log
+from drake_inhand.logs.trajectory_files import write_csv, write_tum
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.setup import SetupError, load_setup
+from drake_inhand.sim.replay import prepare_log, run_replay
+from drake_inhand.sim.scenario import (
+    ScenarioError,
+    estimation_setup,
+    load_scenario,
+    resolve_scenario_path,
+)
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.systems.visualize import start_meshcat
+
 
 def _simulate(args) -> int:
-    from drake_inhand.logs.native import save_native_log
-    from drake_inhand.scenario import load_scenario, resolve_scenario_path
-    from drake_inhand.simulate import run_simulation
-    from drake_inhand.visualize import start_meshcat
-
     name, scenario = load_scenario(args.scenario)
     where = str(resolve_scenario_path(args.scenario))
     meshcat = start_meshcat() if (args.meshcat or args.html) else None
@@ -51,27 +65,25 @@ def _simulate(args) -> int:
 
 
 def _replay(args) -> int:
-    from drake_inhand.logs.joint_map import load_joint_map
-    from drake_inhand.logs.open_log import open_log
-    from drake_inhand.logs.trajectory_files import write_csv, write_tum
-    from drake_inhand.model_plant import EstimatorModel
-    from drake_inhand.replay import prepare_log, run_replay
-    from drake_inhand.scenario import load_scenario, resolve_scenario_path
-    from drake_inhand.visualize import start_meshcat
-
     log = open_log(args.log, topic=args.topic, channel=args.channel,
                    torque_kind=args.torque_kind)
-    scenario_name = args.scenario or log.scenario
-    if not scenario_name:
-        raise ValueError(f"{args.log}: the log does not name its hand and object; pass "
-                         f"--scenario NAME (a scenario in diagrams/ or a YAML file)")
-    name, scenario = load_scenario(scenario_name)
-    where = str(resolve_scenario_path(scenario_name))
+    if args.setup is not None:
+        name, where = args.setup.stem, str(args.setup)
+        source = setup = load_setup(args.setup)
+    else:
+        scenario_name = args.scenario or log.scenario
+        if not scenario_name:
+            raise ValueError(f"{args.log}: the log does not name its hand and object; pass "
+                             f"--setup FILE (an estimation setup) or --scenario NAME")
+        name, source = load_scenario(scenario_name)
+        where = str(resolve_scenario_path(scenario_name))
+        setup = estimation_setup(source)
     if args.period is not None:
-        scenario.estimator.period = args.period
-    scenario.estimator.validate(where)
+        source.estimator.period = args.period
+        setup.estimator.period = args.period
+    source.estimator.validate(where)
     joint_map = load_joint_map(args.joint_map) if args.joint_map else None
-    joint_names = EstimatorModel(scenario).joint_names
+    joint_names = EstimatorModel(setup).joint_names
     prepared = prepare_log(log, joint_names, joint_map,
                            str(args.joint_map) if args.joint_map else "joint map")
     for warning in prepared.warnings:
@@ -79,15 +91,16 @@ def _replay(args) -> int:
     meshcat = start_meshcat() if (args.meshcat or args.html) else None
     if args.meshcat:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    result = run_replay(name, scenario, prepared, meshcat=meshcat, html=args.html,
+    result = run_replay(name, source, prepared, meshcat=meshcat, html=args.html,
                         realtime_rate=1.0 if args.meshcat else 0.0, progress=not args.quiet)
     summary = result.summary()
     start, end = prepared.log.time_span
     print(f"replayed {prepared.log.num_samples} samples of {args.log} ({end - start:.2f} s of "
-          f"log) with scenario {name} at {summary['realtime_factor']:.2f}x real time")
+          f"log) with {'setup' if args.setup else 'scenario'} {name} at "
+          f"{summary['realtime_factor']:.2f}x real time")
     est, estimate = summary["estimator"], result.estimate
     if "final_position_error_mm" in est:
-        _print_estimator(est, scenario.estimator.period)
+        _print_estimator(est, setup.estimator.period)
     else:
         p = estimate.X_PO[-1, :3, 3] * 1e3
         print(f"  final estimate p_PO = [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm with "
@@ -114,8 +127,6 @@ def _finish(args, summary: dict, html_path, estimate, t, link_names, truth_t, X_
             title: str) -> int:
     """What simulate and replay share at the end: recording, plot, summary, live view.
     ``t``: the estimates' times on the log's clock (None: the estimate's own)."""
-    from drake_inhand.plots import plot_run
-
     if html_path:
         print(f"  recording: {html_path}")
     if args.plot:
@@ -176,8 +187,11 @@ def make_parser() -> argparse.ArgumentParser:
     replay = commands.add_parser(
         "replay", help="run the estimator on a log: native .npz, ROS bag or LCM log")
     replay.add_argument("log", type=Path, help="the log file (or ROS 2 bag directory)")
-    replay.add_argument("--scenario", help="hand, object and estimator settings (default: "
-                        "the scenario a native log names)")
+    model = replay.add_mutually_exclusive_group()
+    model.add_argument("--setup", type=Path, help="estimation setup (YAML): hand, object, "
+                       "sensors, initial estimate and estimator settings")
+    model.add_argument("--scenario", help="take the setup a scenario carries (default: the "
+                       "scenario a native log names)")
     source = replay.add_mutually_exclusive_group()
     source.add_argument("--topic", help="ROS bag topic of sensor_msgs/JointState "
                         "(default /joint_states)")
@@ -208,14 +222,10 @@ _PASS_THROUGH = ("evaluate", "bench")
 
 
 def _evaluate(args) -> int:
-    from drake_inhand.evaluate import main as evaluate_main
-
     return evaluate_main(args.rest)
 
 
 def _bench(args) -> int:
-    from drake_inhand.bench import main as bench_main
-
     return bench_main(args.rest)
 
 
@@ -224,11 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command not in _PASS_THROUGH and rest:
         make_parser().error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
-    from drake_inhand.scenario import ScenarioError
-
     try:
         return args.run(args)
-    except (ScenarioError, ValueError, FileNotFoundError) as error:
+    except (ScenarioError, SetupError, ValueError, FileNotFoundError) as error:
         print(f"drake-inhand {args.command}: error: {error}", file=sys.stderr)
         return 2
 

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.sim.scenario import estimation_setup
+
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 SCENARIOS = ("fingertip_grasp", "inhand_rotation", "power_grasp")
 BACKENDS = ("compiled", "numpy")
@@ -27,11 +29,11 @@ def record(name: str) -> dict[str, np.ndarray]:
     """The trace of scenario ``name`` at seed 0, as flat arrays keyed by quantity."""
     from pydrake.math import RigidTransform
 
-    from drake_inhand.inhand_filter import InHandFilter, initial_state
-    from drake_inhand.model_plant import EstimatorModel
-    from drake_inhand.scenario import load_scenario
-    from drake_inhand.simulate import run_simulation
-    from drake_inhand.simulation import initial_pose_covariance
+    from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
+    from drake_inhand.model.estimator_model import EstimatorModel
+    from drake_inhand.sim.scenario import load_scenario
+    from drake_inhand.sim.simulate import run_simulation
+    from drake_inhand.sim.simulation import initial_pose_covariance
 
     _, scenario = load_scenario(name)
     result = run_simulation(name, scenario, seed=0, progress=False)
@@ -48,7 +50,7 @@ def record(name: str) -> dict[str, np.ndarray]:
     for backend in BACKENDS:
         config = copy.deepcopy(scenario.estimator)
         config.compiled_update = backend == "compiled"
-        model = EstimatorModel(scenario)
+        model = EstimatorModel(estimation_setup(scenario))
         columns = [log.joint_names.index(n) for n in model.joint_names]
         filter_ = InHandFilter(model, config, scenario.sensor.sigma_q, scenario.sensor.sigma_v,
                                scenario.sensor.sigma_tau, log.torque_kind)

@@ -6,8 +6,13 @@ import json
 import numpy as np
 import pytest
 
-from drake_inhand import bench, bench_cases
-from drake_inhand.long_run import MAX_MEMORY_GROWTH, long_run_verdict, palindrome, run_long
+from drake_inhand.evaluation import bench, bench_cases
+from drake_inhand.evaluation.long_run import (
+    MAX_MEMORY_GROWTH,
+    long_run_verdict,
+    palindrome,
+    run_long,
+)
 
 
 def fake_run(scenario, seed, case, mm, deg=2.0, finite=True, sigma_mm=1.0, sigma_deg=1.0):
@@ -182,7 +187,7 @@ def test_long_run_takes_one_scenario_and_at_least_two_steps():
 
 
 def test_step_time_benchmark_reports_the_median_over_runs_of_each_runs_median():
-    from drake_inhand.benchmarks.step_time import over_runs
+    from drake_inhand.evaluation.benchmarks.step_time import over_runs
 
     runs = [np.array([1.0, 2.0, 9.0]), np.array([3.0, 4.0, 5.0, 6.0, 7.0]),
             np.array([0.5, 0.6, 0.7])]
@@ -256,8 +261,8 @@ def test_a_bench_of_other_estimator_settings_runs_them_everywhere_and_says_so(tm
 
 
 def test_the_calibration_knob_scales_every_calibrated_field_from_the_default():
-    from drake_inhand.estimator_config import CALIBRATED_K
-    from drake_inhand.evaluate import RunJob, job_scenario
+    from drake_inhand.estimation.estimator_config import CALIBRATED_K
+    from drake_inhand.evaluation.evaluate import RunJob, job_scenario
 
     default = job_scenario(RunJob("fingertip_grasp", 0)).estimator
     scaled = job_scenario(RunJob("fingertip_grasp", 0, estimator_scales=bench_cases

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from browser import Browser, chromium_or_skip
 
-from drake_inhand.scenario import load_scenario
-from drake_inhand.simulate import run_simulation
-from drake_inhand.visualize import start_meshcat
+from drake_inhand.sim.scenario import load_scenario
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.systems.visualize import start_meshcat
 
 SCREENSHOTS = Path(__file__).resolve().parents[1] / "out" / "screenshots"
 LAYERS = ["drake/scene/hand", "drake/scene/object", "drake/estimate/object",

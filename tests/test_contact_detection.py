@@ -12,7 +12,7 @@ from test_grasp_models import (
     random_unit,
 )
 
-from drake_inhand import contact_detection as cd
+from drake_inhand.estimation import contact_detection as cd
 
 
 @pytest.mark.parametrize("seed", SEEDS)

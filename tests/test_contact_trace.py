@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from drake_inhand.benchmarks import contact_trace
+from drake_inhand.evaluation.benchmarks import contact_trace
 
 
 def test_the_trace_lists_each_steps_error_and_contacts(tmp_path, capsys):

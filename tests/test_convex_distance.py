@@ -17,10 +17,10 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_inhand.convex_distance import ShapeTable, _support_index, convex_set
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.models import MODELS_DIR
-from drake_inhand.scenario import load_scenario
+from drake_inhand.model.convex_distance import ShapeTable, _support_index, convex_set
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.model_files import MODELS_DIR
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 BOTTLE = str(MODELS_DIR / "objects" / "bottle.obj")
 SHAPES = {
@@ -150,7 +150,7 @@ def test_the_model_answers_as_scene_graph(name):
     """The estimator's queries, compiled and through SceneGraph, on the scenario's own
     shapes (the bottle's hull, the brush's boxes) with the hand closing on the object."""
     _, scenario = load_scenario(name)
-    compiled, reference = EstimatorModel(scenario), EstimatorModel(scenario, False)
+    compiled, reference = EstimatorModel(estimation_setup(scenario)), EstimatorModel(estimation_setup(scenario), False)
     X_PO = scenario.object.X_PO.GetDeterministicValue()
     rng = np.random.default_rng(1)
     compared = 0

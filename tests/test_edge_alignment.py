@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_inhand import edge_alignment as ea
-from drake_inhand.inhand_filter import Contact, InHandFilter, initial_state
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import load_scenario
-from drake_inhand.se3 import exp_so3
+from drake_inhand.estimation import edge_alignment as ea
+from drake_inhand.estimation.inhand_filter import Contact, InHandFilter, initial_state
+from drake_inhand.estimation.se3 import exp_so3
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 STEP = 1e-6
 
@@ -26,7 +26,7 @@ def central(function, dim):
 @pytest.fixture(scope="module")
 def brush_model():
     _, scenario = load_scenario("inhand_rotation")
-    return scenario, EstimatorModel(scenario)
+    return scenario, EstimatorModel(estimation_setup(scenario))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -87,7 +87,7 @@ def test_box_links_and_flat_faces_are_read_from_the_models(brush_model):
     np.testing.assert_allclose(sorted(map(tuple, brush.object_face_normals)),
                                sorted(map(tuple, np.vstack([np.eye(3), -np.eye(3)]))))
     _, power = load_scenario("power_grasp")
-    bottle = EstimatorModel(power)
+    bottle = EstimatorModel(estimation_setup(power))
     assert not bottle.object_faces_flat and len(bottle.object_face_normals) == 0
 
 
@@ -97,7 +97,7 @@ def thumb_on_the_handle(scenario, model, roll_deg, **config):
     the handle's axis x_O from level."""
     import dataclasses as dc
 
-    from drake_inhand import grasp_models as gm
+    from drake_inhand.estimation import grasp_models as gm
 
     settings = dc.replace(scenario.estimator, **config)
     filter_ = InHandFilter(model, settings, 0.002, 0.02, 0.02, "actuator")
@@ -116,7 +116,7 @@ def thumb_on_the_handle(scenario, model, roll_deg, **config):
     state.contacts.append(Contact(link=link, p_OCo=np.array([-0.05, 0.0, -0.011]),
                                   n_O=face, T_O=gm.tangent_basis(face), p_LCf=np.zeros(3),
                                   force=1.0))
-    from drake_inhand import ekf
+    from drake_inhand.estimation import ekf
     state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
                                      np.eye(filter_.block))
     return filter_, state, q
@@ -166,8 +166,8 @@ def test_no_rows_when_turned_off_or_beside_another_contact_of_the_finger(brush_m
 def test_the_simulator_holds_the_thumbs_edge_level_on_the_handle():
     """The premise of the rows: in the fingertip grasp the thumb's distal link lies across
     the handle's bottom face with one box axis level (the rest stand well off the face)."""
-    from drake_inhand.benchmarks import level_edges
-    from drake_inhand.evaluate import RunJob
+    from drake_inhand.evaluation.benchmarks import level_edges
+    from drake_inhand.evaluation.evaluate import RunJob
 
     angles = level_edges.link_angles(RunJob("fingertip_grasp", 0, duration=1.2), after=0.8)
     assert set(angles) == {"link_15.0"}
@@ -180,8 +180,8 @@ def test_the_simulator_holds_the_thumbs_edge_level_on_the_handle():
 def test_hydroelastic_contact_does_not_hold_the_thumbs_edge_level():
     """The premise is point contact's: with hydroelastic contact the same link sinks into the
     face tilted by about 5°, far outside the rows' error (README, "Hydroelastic contact")."""
-    from drake_inhand.benchmarks import level_edges
-    from drake_inhand.evaluate import RunJob
+    from drake_inhand.evaluation.benchmarks import level_edges
+    from drake_inhand.evaluation.evaluate import RunJob
 
     job = RunJob("fingertip_grasp", 0, duration=1.2, contact_model="hydroelastic_with_fallback")
     thumb = level_edges.link_angles(job, after=0.8)["link_15.0"]

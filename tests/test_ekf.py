@@ -1,10 +1,10 @@
-"""Tests of drake_inhand.ekf: the Joseph/Cholesky update equals the textbook Kalman filter,
+"""Tests of drake_inhand.estimation.ekf: the Joseph/Cholesky update equals the textbook Kalman filter,
 keeps P symmetric positive definite, gates outliers and never raises on bad measurements."""
 
 import numpy as np
 import pytest
 
-from drake_inhand.ekf import (
+from drake_inhand.estimation.ekf import (
     augment,
     chi2_gate,
     is_symmetric_positive_definite,

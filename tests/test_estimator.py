@@ -7,13 +7,17 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from drake_inhand import contact_detection as cd
-from drake_inhand.estimator import InHandPoseEstimator
-from drake_inhand.inhand_filter import InHandFilter, fused_joint_displacement, initial_state
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import Waypoint, load_scenario
-from drake_inhand.simulate import run_simulation
-from drake_inhand.simulation import initial_pose_covariance
+from drake_inhand.estimation import contact_detection as cd
+from drake_inhand.estimation.inhand_filter import (
+    InHandFilter,
+    fused_joint_displacement,
+    initial_state,
+)
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.scenario import Waypoint, estimation_setup, load_scenario
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.sim.simulation import initial_pose_covariance
+from drake_inhand.systems.estimator import InHandPoseEstimator
 
 
 @pytest.fixture(scope="module")
@@ -29,14 +33,9 @@ def power_grasp_run(power_grasp):
 
 
 def make_estimator(scenario, period=0.05):
-    config = copy.deepcopy(scenario.estimator)
-    config.period = period
-    X_PO = scenario.object.X_PO.GetDeterministicValue()
-    return InHandPoseEstimator(
-        EstimatorModel(scenario), config, X_PO_init=X_PO,
-        P_pose_init=initial_pose_covariance(scenario), sigma_q=scenario.sensor.sigma_q,
-        sigma_v=scenario.sensor.sigma_v, sigma_tau=scenario.sensor.sigma_tau,
-        torque_kind="actuator")
+    setup = estimation_setup(scenario)
+    setup.estimator.period = period
+    return InHandPoseEstimator(setup, X_PO_init=scenario.object.X_PO.GetDeterministicValue())
 
 
 def test_accessors_follow_gaussian_state_observer(power_grasp):
@@ -79,7 +78,7 @@ def test_a_nan_sample_is_rejected_counted_and_the_estimate_kept(power_grasp, pow
 def test_a_sample_of_the_wrong_size_is_rejected(power_grasp, power_grasp_run):
     _, scenario = power_grasp
     log = power_grasp_run.log
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           scenario.estimator)
@@ -93,7 +92,7 @@ def test_a_sample_of_the_wrong_size_is_rejected(power_grasp, power_grasp_run):
 def test_a_repeated_stamp_is_skipped_and_an_earlier_one_rejected(power_grasp, power_grasp_run):
     _, scenario = power_grasp
     log = power_grasp_run.log
-    filter_ = InHandFilter(EstimatorModel(scenario), scenario.estimator, 0.002, 0.02, 0.02,
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), scenario.estimator, 0.002, 0.02, 0.02,
                            "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           scenario.estimator)
@@ -116,7 +115,7 @@ def test_pushing_fingers_give_positive_normal_forces(power_grasp, power_grasp_ru
     positive normal force on every finger that presses on the object."""
     _, scenario = power_grasp
     log = power_grasp_run.log
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     k = len(log.t) - 1
     model.set_configuration(log.q[k], RigidTransform(log.X_PO_true[k]))
@@ -146,7 +145,7 @@ def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, pow
     _, scenario = power_grasp
     run = power_grasp_run
     log = run.log
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, scenario.sensor.sigma_q,
                            scenario.sensor.sigma_v, scenario.sensor.sigma_tau, log.torque_kind)
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
@@ -171,7 +170,7 @@ def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_
     for compiled in (True, False):
         config = copy.deepcopy(scenario.estimator)
         config.compiled_update = compiled
-        filter_ = InHandFilter(EstimatorModel(scenario), config, scenario.sensor.sigma_q,
+        filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, scenario.sensor.sigma_q,
                                scenario.sensor.sigma_v, scenario.sensor.sigma_tau,
                                log.torque_kind)
         assert filter_.compiled == compiled
@@ -204,7 +203,7 @@ def test_the_papers_model_variants_track_the_logged_grasp(power_grasp, power_gra
     config = copy.deepcopy(scenario.estimator)
     for field, value in variant.items():
         setattr(config, field, value)
-    filter_ = InHandFilter(EstimatorModel(scenario), config, scenario.sensor.sigma_q,
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, scenario.sensor.sigma_q,
                            scenario.sensor.sigma_v, scenario.sensor.sigma_tau, log.torque_kind)
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
@@ -252,7 +251,7 @@ def filter_over_log(scenario, log, config=None, q=None, period=0.05, until=None,
     before)`` runs after each step with the number of contacts before it."""
     config = copy.deepcopy(scenario.estimator if config is None else config)
     config.period = period
-    filter_ = InHandFilter(EstimatorModel(scenario), config, 0.002, sigma_v, 0.02, "actuator")
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, sigma_v, 0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
     q = log.q if q is None else q
@@ -269,7 +268,7 @@ def test_new_contacts_enter_the_covariance_correlated_with_the_pose(power_grasp,
                                                                     power_grasp_run):
     """A new anchor is the finger seen through the estimated pose: ξ = G δpose, so its rows
     of P are G P_pose (grasp_models.anchor_sensitivity), for every contact as it is added."""
-    from drake_inhand import grasp_models as gm
+    from drake_inhand.estimation import grasp_models as gm
 
     _, scenario = power_grasp
     checked = []
@@ -320,12 +319,12 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     """A sphere resting on the brush handle's edge touches it along the direction from the
     edge to its centre. Re-anchoring queries from off the surface, so the normal stays that
     direction; a query on the edge itself gets either face's normal, which flipped each step."""
-    from drake_inhand import ekf
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import Contact
+    from drake_inhand.estimation import ekf
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import Contact
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
     model.set_configuration(np.zeros(model.num_joints), state.X_PO)
@@ -356,12 +355,12 @@ def test_every_correction_of_a_contact_position_moves_its_anchor():
     than REANCHOR_DISTANCE once were dropped, to save the surface query: at a 1 ms period
     that was nearly all of them, while P took them as made. They move the anchor within its
     chart, and the surface is queried once the moves add up."""
-    from drake_inhand import ekf
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import REANCHOR_DISTANCE, Contact
+    from drake_inhand.estimation import ekf
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import REANCHOR_DISTANCE, Contact
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
     model.set_configuration(np.zeros(model.num_joints), state.X_PO)
@@ -390,12 +389,12 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     re-anchoring outward turned a little further (in 0.7 s from the face's to the side's, and
     the link's gap row then pushed the estimate across the handle). A flat link's normal is
     its signed-distance pair's, as its gap row's: here the face's, at every re-anchoring."""
-    from drake_inhand import ekf
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import Contact
+    from drake_inhand.estimation import ekf
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import Contact
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     link = model.link_names.index("link_15.0")
     assert link not in model.link_spheres
@@ -439,12 +438,12 @@ def test_a_held_links_lagging_force_does_not_add_the_other_links_of_its_finger()
     estimate pulled 15-23 mm across the handle). Detection judges a candidate on what the
     held contacts cannot explain, so the tip is not added while the index fingertip, pressing
     on joints of its own, is, with its own force."""
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import Contact
-    from drake_inhand.model_plant import LinkObjectDistance
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import Contact
+    from drake_inhand.model.estimator_model import LinkObjectDistance
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     q_close = np.array(scenario.grasp.waypoints[2].q)
     model.set_configuration(q_close, RigidTransform())
@@ -493,12 +492,12 @@ def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_c
     turns the chart (here from the handle's edge onto its face: the normal turns by 45°),
     their values and their rows of P go into the new chart: in O the same vectors and
     covariances, projected onto the new tangent plane."""
-    from drake_inhand import ekf
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import Contact
+    from drake_inhand.estimation import ekf
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import Contact
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
     assert filter_.force_dim == 3  # [ξ (2), f_n, f_t (2)] per contact
     state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
@@ -530,11 +529,11 @@ def test_a_loaded_contact_whose_finger_left_the_object_is_removed():
     """Eq. (25) keeps a contact whose force outweighs its gap: 3 N at 8 mm is w = 34 > ρ₋.
     A link that far from the estimated object could not be detected as a new contact, so it
     is dropped (a distal link added at a wrong pose kept pulling the brush for seconds)."""
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import Contact
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import Contact
 
     _, scenario = load_scenario("inhand_rotation")
-    model = EstimatorModel(scenario)
+    model = EstimatorModel(estimation_setup(scenario))
     config = scenario.estimator
     filter_ = InHandFilter(model, config, 0.002, 0.02, 0.02, "actuator")
 
@@ -570,7 +569,7 @@ def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_
     _, scenario = power_grasp
     log = power_grasp_run.log
     config = scenario.estimator
-    filter_ = InHandFilter(EstimatorModel(scenario), config, 0.002, 0.02, 0.02, "actuator")
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, 0.02, 0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
     for t in (0.0, 0.05, 0.2):  # 150 ms lost while the hand is still open
@@ -587,9 +586,9 @@ def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_
 def test_the_contacts_surface_at_a_pose_is_recomputed_when_the_pose_changes():
     """Slip and the position model share the normals and object points of one pose; an
     update replaces the pose, and the next use must see the new one."""
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.inhand_filter import surface_at_pose
-    from drake_inhand.se3 import exp_so3
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.inhand_filter import surface_at_pose
+    from drake_inhand.estimation.se3 import exp_so3
 
     _, scenario = load_scenario("power_grasp")
     state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)

@@ -2,8 +2,8 @@
 
 import pytest
 
-from drake_inhand.estimator_config import parse_override
-from drake_inhand.evaluate import (
+from drake_inhand.estimation.estimator_config import parse_override
+from drake_inhand.evaluation.evaluate import (
     RunJob,
     evaluate,
     format_axes_table,
@@ -156,9 +156,9 @@ def test_an_unusable_estimator_override_fails_before_any_run(capsys, setting, me
 
 def test_a_calibration_knob_reaches_every_run_and_a_bad_one_fails_before_any(monkeypatch,
                                                                              capsys):
-    import drake_inhand.evaluate as evaluate_module
-    from drake_inhand.bench_cases import calibration_scales
-    from drake_inhand.estimator_config import CALIBRATED_K
+    import drake_inhand.evaluation.evaluate as evaluate_module
+    from drake_inhand.estimation.estimator_config import CALIBRATED_K
+    from drake_inhand.evaluation.bench_cases import calibration_scales
 
     jobs = []
     monkeypatch.setattr(evaluate_module, "run_all", lambda work, **_: jobs.extend(work) or [])

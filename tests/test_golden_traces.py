@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from golden_traces import SCENARIOS, golden_path, record
 
 

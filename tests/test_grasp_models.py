@@ -1,4 +1,4 @@
-"""Tests of drake_inhand.grasp_models: every analytic Jacobian against central differences on the
+"""Tests of drake_inhand.estimation.grasp_models: every analytic Jacobian against central differences on the
 manifold, the motion model against a known rigid motion, and the contact heuristics."""
 
 import numpy as np
@@ -7,8 +7,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, SpatialInertia
 
-from drake_inhand import grasp_models as gm
-from drake_inhand.se3 import exp_so3, retract, skew
+from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation.se3 import exp_so3, retract, skew
 
 NUM_FINGERS = 4
 JOINTS_PER_FINGER = 4

@@ -11,15 +11,15 @@ from pydrake.multibody.tree import (
     SpatialInertia,
 )
 
-from drake_inhand.hand_kinematics import HandKinematics
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import load_scenario
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.hand_kinematics import HandKinematics
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 
 @pytest.fixture(scope="module")
 def model():
     _, scenario = load_scenario("power_grasp")
-    return EstimatorModel(scenario)
+    return EstimatorModel(estimation_setup(scenario))
 
 
 def velocity_indices(m: EstimatorModel) -> list[int]:

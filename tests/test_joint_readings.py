@@ -3,7 +3,7 @@ replaced by the velocity's integral; healthy noisy readings are left alone."""
 
 import numpy as np
 
-from drake_inhand.joint_readings import screen_readings
+from drake_inhand.estimation.joint_readings import screen_readings
 
 THRESHOLD, TAU = 0.1, 0.5
 

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 
-from drake_inhand.benchmarks import manipulation as bench
-from drake_inhand.evaluate import RunJob, job_scenario
+from drake_inhand.evaluation.benchmarks import manipulation as bench
+from drake_inhand.evaluation.evaluate import RunJob, job_scenario
 from drake_inhand.logs.joint_log import JointLog
-from drake_inhand.simulation import vision_initial_estimate
+from drake_inhand.sim.scenario import estimation_setup
+from drake_inhand.sim.simulation import vision_initial_estimate
 
 
 def _log(times):
@@ -77,19 +78,19 @@ def held_brush():
     import dataclasses as dc
 
     from drake_inhand.logs.joint_log import from_native
-    from drake_inhand.model_plant import EstimatorModel
-    from drake_inhand.simulate import run_simulation
+    from drake_inhand.model.estimator_model import EstimatorModel
+    from drake_inhand.sim.simulate import run_simulation
 
     scenario = job_scenario(RunJob("inhand_rotation", 0))
     simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
     log = from_native(run_simulation("inhand_rotation", simulated, duration=1.3,
                                      progress=False).log, "held brush")
-    return log, EstimatorModel(scenario)
+    return log, EstimatorModel(estimation_setup(scenario))
 
 
 def test_the_true_contact_motion_is_judged_against_the_objects_own_motion(held_brush):
-    from drake_inhand import grasp_models as gm
-    from drake_inhand.se3 import exp_so3
+    from drake_inhand.estimation import grasp_models as gm
+    from drake_inhand.estimation.se3 import exp_so3
 
     log, model = held_brush
     a, b = len(log.t) - 51, len(log.t) - 1  # one 50 ms step

@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from drake_inhand import ekf, measurement_kernel
-from drake_inhand import grasp_models as gm
-from drake_inhand.inhand_filter import Contact, InHandFilter, initial_state
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import load_scenario
-from drake_inhand.se3 import exp_so3
+from drake_inhand.estimation import ekf, measurement_kernel
+from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation.inhand_filter import Contact, InHandFilter, initial_state
+from drake_inhand.estimation.se3 import exp_so3
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 
 @pytest.fixture(scope="module")
 def fingertip():
     _, scenario = load_scenario("fingertip_grasp")
-    return scenario, EstimatorModel(scenario)
+    return scenario, EstimatorModel(estimation_setup(scenario))
 
 
 def random_contacts(model, rng, links):
@@ -122,7 +122,7 @@ def test_compiled_update_rejects_as_the_numpy_one():
 @pytest.fixture(scope="module")
 def brush():
     _, scenario = load_scenario("inhand_rotation")
-    return scenario, EstimatorModel(scenario)
+    return scenario, EstimatorModel(estimation_setup(scenario))
 
 
 def rotation_between(a, b):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_inhand import metrics
-from drake_inhand.se3 import exp_so3, retract
+from drake_inhand.estimation import metrics
+from drake_inhand.estimation.se3 import exp_so3, retract
 
 AXIS_O = np.array([0.0, 0.0, 1.0])
 

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_inhand.model_plant import EstimatorModel
-from drake_inhand.scenario import load_scenario
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 
 @pytest.fixture(scope="module")
 def model():
     _, scenario = load_scenario("fingertip_grasp")
-    return scenario, EstimatorModel(scenario)
+    return scenario, EstimatorModel(estimation_setup(scenario))
 
 
 def closed_hand(scenario):
@@ -121,7 +121,7 @@ def test_surface_query_equals_scenegraphs_in_the_hand_model(name):
     """The point query runs on the object alone in its frame O; SceneGraph's answer in the
     hand's model, the object at the estimated pose among the closed fingers, is the same."""
     _, scenario = load_scenario(name)
-    m = EstimatorModel(scenario)
+    m = EstimatorModel(estimation_setup(scenario))
     rng = np.random.default_rng(4)
     X_PO = scenario.object.X_PO.GetDeterministicValue()
     object_ids = set(m._object_geometries)

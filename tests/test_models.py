@@ -16,8 +16,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
 
-from drake_inhand import models
-from drake_inhand.mesh_convert import read_stl, write_obj
+from drake_inhand.model import model_files as models
+from drake_inhand.model.mesh_convert import read_stl, write_obj
 
 # A unit square in z=0 as two triangles sharing the edge (1,0,0)-(0,1,0), plus a triangle
 # that collapses to a segment (two equal corners) and must be dropped.

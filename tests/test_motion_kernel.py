@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from drake_inhand import grasp_models as gm
-from drake_inhand import motion_kernel
-from drake_inhand.se3 import exp_so3, renormalize
+from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation import motion_kernel
+from drake_inhand.estimation.se3 import exp_so3, renormalize
 
 
 def random_rotation(rng):

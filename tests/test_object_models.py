@@ -1,4 +1,4 @@
-"""Tests of drake_inhand.object_models: committed files, mesh mass properties, SDF masses."""
+"""Tests of drake_inhand.model.object_models: committed files, mesh mass properties, SDF masses."""
 
 import collections
 
@@ -9,8 +9,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import CalcSpatialInertia
 
-from drake_inhand import object_models
-from drake_inhand.models import MODELS_PACKAGE, configure_parser
+from drake_inhand.model import object_models
+from drake_inhand.model.model_files import MODELS_PACKAGE, configure_parser
 
 BOTTLE_OBJ = object_models.OBJECTS_DIR / "bottle.obj"
 BOTTLE_MASS = 0.25
@@ -48,11 +48,11 @@ def unit_cube_mesh(side, corner):
 def test_committed_object_files_equal_the_generator_output():
     expected = object_models.all_object_files()
     committed = sorted(path.name for path in object_models.OBJECTS_DIR.iterdir())
-    hint = "regenerate with: python -m drake_inhand.object_models"
+    hint = "regenerate with: python -m drake_inhand.model.object_models"
     assert committed == sorted(expected), f"models/objects holds other files; {hint}"
     for name, text in expected.items():
         assert (object_models.OBJECTS_DIR / name).read_text() == text, (
-            f"models/objects/{name} differs from drake_inhand.object_models; {hint}"
+            f"models/objects/{name} differs from drake_inhand.model.object_models; {hint}"
         )
 
 

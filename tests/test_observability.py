@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_inhand.benchmarks import observability as bench
-from drake_inhand.evaluate import RunJob
-from drake_inhand.observability import (
+from drake_inhand.estimation.observability import (
     contact_normal_rows,
     object_frame_sigmas,
     pose_information,
     posterior_pose_covariance,
 )
-from drake_inhand.se3 import exp_so3
+from drake_inhand.estimation.se3 import exp_so3
+from drake_inhand.evaluation.benchmarks import observability as bench
+from drake_inhand.evaluation.evaluate import RunJob
 
 
 def test_gap_rows_equal_central_differences_of_the_gap_on_the_manifold():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_inhand.estimate_visualizer import _frame_along, uncertainty_ellipsoid
-from drake_inhand.plots import displacements, plot_run
+from drake_inhand.evaluation.plots import displacements, plot_run
+from drake_inhand.systems.estimate_visualizer import _frame_along, uncertainty_ellipsoid
 
 
 def test_uncertainty_ellipsoid_has_the_principal_axes_and_3_sigma():
@@ -55,9 +55,9 @@ def test_plot_is_written_with_and_without_truth(tmp_path):
 
 def test_the_view_is_only_in_the_diagram_when_asked_for():
     """Visualisation off costs nothing: without a Meshcat there is no visualizer system."""
-    from drake_inhand.scenario import load_scenario
-    from drake_inhand.simulation import build_simulation
-    from drake_inhand.visualize import start_meshcat
+    from drake_inhand.sim.scenario import load_scenario
+    from drake_inhand.sim.simulation import build_simulation
+    from drake_inhand.systems.visualize import start_meshcat
 
     _, scenario = load_scenario("fingertip_grasp")
 

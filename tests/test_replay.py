@@ -21,10 +21,10 @@ from drake_inhand.logs.writers import (
     write_ros1_bag,
     write_ros2_bag,
 )
-from drake_inhand.replay import prepare_log, run_replay
-from drake_inhand.replay_source import LogReplaySource
-from drake_inhand.scenario import load_scenario
-from drake_inhand.simulate import run_simulation
+from drake_inhand.sim.replay import prepare_log, run_replay
+from drake_inhand.sim.scenario import load_scenario
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.systems.replay_source import LogReplaySource
 
 PUBLIC_BAG = "more-dmps_C-Shape-1_joints.bag"
 SCENARIO = "fingertip_grasp"
@@ -229,7 +229,7 @@ def test_replay_command_writes_a_meshcat_recording(recorded, tmp_path, capsys):
 
 
 def test_replay_view_draws_the_logged_hand_and_the_estimated_object(recorded, tmp_path):
-    from drake_inhand.visualize import start_meshcat
+    from drake_inhand.systems.visualize import start_meshcat
 
     scenario, result, _ = recorded
     meshcat = start_meshcat()
@@ -255,7 +255,7 @@ def test_replay_command_errors_are_clear(recorded, tmp_path, capsys):
         [0.0, 0.001], [f"joint_{i}.0" for i in range(16)], np.zeros((2, 16)),
         np.zeros((2, 16)), np.zeros((2, 16))))
     assert main(["replay", str(bag)]) == 2
-    assert "does not name its hand and object; pass --scenario" in capsys.readouterr().err
+    assert "does not name its hand and object; pass --setup FILE" in capsys.readouterr().err
 
 
 def test_the_public_real_bag_says_everything_it_lacks(capsys):

@@ -1,4 +1,4 @@
-"""Tests of drake_inhand.scenario: a scenario file round-trips, and every bad file is refused
+"""Tests of drake_inhand.sim.scenario: a scenario file round-trips, and every bad file is refused
 with a ScenarioError that names the file and the offending key or field."""
 
 import copy
@@ -9,9 +9,9 @@ from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_inhand import scenario as scenario_module
-from drake_inhand.models import ALLEGRO_JOINT_NAMES
-from drake_inhand.scenario import (
+from drake_inhand.model.model_files import ALLEGRO_JOINT_NAMES
+from drake_inhand.sim import scenario as scenario_module
+from drake_inhand.sim.scenario import (
     GraspScript,
     ObjectConfig,
     Scenario,

@@ -1,11 +1,11 @@
-"""Tests of drake_inhand.se3: Exp/Log on SO(3), the retract/local pair and its conventions."""
+"""Tests of drake_inhand.estimation.se3: Exp/Log on SO(3), the retract/local pair and its conventions."""
 
 import numpy as np
 import pytest
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_inhand.se3 import (
+from drake_inhand.estimation.se3 import (
     exp_so3,
     local,
     log_so3,

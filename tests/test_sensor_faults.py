@@ -9,10 +9,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_inhand.scenario import load_scenario
-from drake_inhand.sensor_faults import SensorFaults
-from drake_inhand.sensors import JointSensorConfig, JointSensorModel
-from drake_inhand.simulate import run_simulation
+from drake_inhand.sim.scenario import load_scenario
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.systems.sensor_faults import SensorFaults
+from drake_inhand.systems.sensors import JointSensorConfig, JointSensorModel
 
 TRUTH = {"q_true": np.array([0.3, -1.2, 0.05]), "v_true": np.array([-0.5, 0.0, 2.0]),
          "tau_true": np.array([0.1, -0.25, 0.4])}

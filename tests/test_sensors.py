@@ -1,4 +1,4 @@
-"""Tests of drake_inhand.sensors: noise statistics, bias, quantisation, rate, determinism.
+"""Tests of drake_inhand.systems.sensors: noise statistics, bias, quantisation, rate, determinism.
 
 Sample convention (see ``JointSensorModel._take_next_sample``): the initialization event
 takes sample 0 (``sample_time`` 0, noise draw 0); the periodic update at ``t_j`` takes sample
@@ -17,7 +17,7 @@ from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_inhand.sensors import (
+from drake_inhand.systems.sensors import (
     JointSensorConfig,
     JointSensorModel,
     corrupt,

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from drake_inhand.benchmarks import sim_contacts
+from drake_inhand.evaluation.benchmarks import sim_contacts
 
 
 def test_each_simulated_contact_is_listed_with_the_models_gap(tmp_path, capsys):

@@ -12,11 +12,11 @@ from pydrake.systems.analysis import Simulator
 
 from drake_inhand import cli
 from drake_inhand.logs.native import load_native_log
-from drake_inhand.models import ALLEGRO_JOINT_NAMES, DEFAULT_DAMPING
-from drake_inhand.scenario import DIAGRAMS_DIR, load_scenario, scenario_names
-from drake_inhand.sensors import standard_normal_draws
-from drake_inhand.simulate import run_simulation
-from drake_inhand.simulation import HAND, build_simulation, hand_joints
+from drake_inhand.model.model_files import ALLEGRO_JOINT_NAMES, DEFAULT_DAMPING
+from drake_inhand.sim.scenario import DIAGRAMS_DIR, load_scenario, scenario_names
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.sim.simulation import HAND, build_simulation, hand_joints
+from drake_inhand.systems.sensors import standard_normal_draws
 
 SMOKE_DURATION = 0.3
 # The power grasp closes until 0.8 s; by 0.85 s the fingers press the bottle nearly at rest.
@@ -374,8 +374,8 @@ def test_the_in_hand_rotation_keeps_the_same_four_links_in_contact_while_it_turn
     times; so does the scenario (README, "The paper's protocol for the in-hand rotation"):
     from the manipulation's start, the index, middle and ring tips and the thumb's distal
     link touch the brush, and it turns back and forth by tens of degrees."""
-    from drake_inhand.metrics import true_motion
-    from drake_inhand.simulate import manipulation_start
+    from drake_inhand.estimation.metrics import true_motion
+    from drake_inhand.sim.simulate import manipulation_start
 
     name, scenario = load_scenario("inhand_rotation")
     scenario = copy.deepcopy(scenario)

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from drake_inhand.benchmarks import step_phases
+from drake_inhand.evaluation.benchmarks import step_phases
 
 
 def test_phases_account_for_the_step(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Tests of drake_inhand.support: the share of the weight carried, and the applied force."""
+"""Tests of drake_inhand.systems.support: the share of the weight carried, and the applied force."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_inhand.support import ObjectSupport, support_fraction
+from drake_inhand.systems.support import ObjectSupport, support_fraction
 
 RELEASE_TIME = 0.5
 RAMP_DURATION = 0.2

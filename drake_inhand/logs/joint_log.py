@@ -14,7 +14,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from drake_inhand.logs.native import TORQUE_KINDS, NativeLog
+from drake_inhand.estimation.estimator_config import TORQUE_KINDS
+from drake_inhand.logs.native import NativeLog
 
 
 @dc.dataclass(eq=False)

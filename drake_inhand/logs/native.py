@@ -60,6 +60,8 @@ import zlib
 
 import numpy as np
 
+from drake_inhand.estimation.estimator_config import TORQUE_KINDS
+
 FORMAT_NAME = "drake_inhand.native_log"
 """Value of the ``format`` key."""
 
@@ -69,7 +71,6 @@ FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 """Versions :func:`load_native_log` reads."""
 
-TORQUE_KINDS = ("actuator", "external")
 
 ROTATION_TOLERANCE = 1e-6
 """Largest allowed entry of ``|R^T R - I|``, ``|det R - 1|`` and of the bottom-row error."""

@@ -1,0 +1,1 @@
+"""The filter's maths as plain numpy functions: SE(3), the EKF, the paper's models, contact detection and the compiled kernels. No Drake systems."""

@@ -1,0 +1,1 @@
+"""Metrics over runs, evaluate, the bench and the benchmarks."""

@@ -1,0 +1,1 @@
+"""Simulation scenarios, the simulated diagram, simulate and replay runs."""

@@ -1,0 +1,196 @@
+"""Replays a log through the estimator's diagram: LogReplaySource -> InHandPoseEstimator.
+
+The same estimator, configured by the same scenario, as in the simulation; the log replaces
+the simulated hand. A log is checked against the model before anything runs (joints,
+torques, velocities, bad samples) and what could not be used is said, with counts.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_inhand.logs.joint_log import JointLog
+from drake_inhand.logs.joint_map import JointMap, map_to_model
+from drake_inhand.model.setup import EstimationSetup
+from drake_inhand.sim.scenario import Scenario, estimation_setup
+from drake_inhand.sim.simulate import EstimateLog, run_diagram, scenario_camera
+from drake_inhand.sim.simulation import add_estimator
+from drake_inhand.systems.estimate_visualizer import add_estimate_visualizer
+from drake_inhand.systems.replay_source import LogReplaySource
+from drake_inhand.systems.replay_view import add_replay_view
+from drake_inhand.systems.sensors import STAMP_TOLERANCE
+from drake_inhand.systems.visualize import Camera
+
+
+@dc.dataclass
+class PreparedLog:
+    """A log in model joint order, ready for the source, and what replay can do with it."""
+
+    log: JointLog
+    # False when the log has no velocities: the motion model then uses Δq alone.
+    has_velocity: bool
+    warnings: list[str]
+
+
+def prepare_log(log: JointLog, model_joints: list[str], joint_map: JointMap | None = None,
+                where: str = "joint map") -> PreparedLog:
+    """Maps the joints and checks what the estimator needs.
+
+    Raises ValueError when the log cannot drive the estimator (a model joint missing, no
+    torques at all); the message carries every warning found before, so that one run tells
+    everything wrong with a log.
+    """
+    try:
+        mapped = map_to_model(log, model_joints, joint_map, where)
+    except ValueError as error:
+        raise ValueError(_with_warnings(str(error), log.warnings)) from error
+    warnings = list(mapped.warnings)
+    if mapped.tau is None:
+        raise ValueError(_with_warnings(
+            f"{log.source}: the log has no joint torques; the estimator detects contacts and "
+            f"estimates forces and pose from them, so it cannot run on joint positions alone",
+            warnings))
+    has_velocity = mapped.v is not None
+    if not has_velocity:
+        mapped = dc.replace(mapped, v=np.zeros_like(mapped.q), warnings=warnings)
+        warnings.append(f"{log.source}: without velocities the motion model uses the change "
+                        f"of q alone and joint damping is not compensated")
+    bad = ~(np.isfinite(mapped.q).all(axis=1) & np.isfinite(mapped.v).all(axis=1)
+            & np.isfinite(mapped.tau).all(axis=1))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        fields = [name for name in ("q", "v", "tau")
+                  if not np.isfinite(getattr(mapped, name)[k]).all()]
+        warnings.append(f"{log.source}: {int(bad.sum())} of {len(bad)} samples have NaN or "
+                        f"infinite model-joint values (first: sample {k}, in "
+                        f"{', '.join(fields)}); the estimator rejects and counts those it "
+                        f"steps on")
+    if bad.all():
+        raise ValueError(_with_warnings(f"{log.source}: no sample has finite values for every "
+                                        f"model joint", warnings))
+    return PreparedLog(mapped, has_velocity, warnings)
+
+
+def _with_warnings(message: str, warnings: list[str]) -> str:
+    if not warnings:
+        return message
+    return message + "\nAlso found:\n" + "\n".join(f"  - {w}" for w in warnings)
+
+
+@dc.dataclass
+class ReplayDiagram:
+    diagram: object
+    source: LogReplaySource
+    estimator: object
+    loggers: dict
+    visualizer: object = None
+
+
+def replay_setup(source: Scenario | EstimationSetup, prepared: PreparedLog
+                 ) -> tuple[EstimationSetup, RigidTransform, Camera]:
+    """The setup a replay of ``prepared`` runs with, its initial estimate and its camera: a
+    setup as given, or the one a scenario carries. The log's own initial estimate, where it
+    has one, replaces the setup's; its torque kind is the log's, and without velocities σ_v
+    is infinite."""
+    if isinstance(source, Scenario):
+        setup, camera = estimation_setup(source), scenario_camera(source)
+    else:
+        setup, camera = copy.deepcopy(source), Camera()
+    X_PO_init = (setup.X_PO_init if prepared.log.X_PO_init is None
+                 else RigidTransform(prepared.log.X_PO_init))
+    setup.sensing.torque_kind = prepared.log.torque_kind
+    setup.joint_names = []  # the prepared log is in model joint order
+    if not prepared.has_velocity:
+        setup.sensing.sigma_v = np.inf
+    return setup, X_PO_init, camera
+
+
+def build_replay(setup: EstimationSetup, prepared: PreparedLog, meshcat=None,
+                 X_WP: RigidTransform | None = None,
+                 X_PO_init: RigidTransform | None = None) -> ReplayDiagram:
+    """LogReplaySource -> the estimator of ``setup`` (from ``replay_setup``), and Meshcat's
+    views of the logged hand, the truth if logged, and the estimate if ``meshcat`` is given."""
+    log = prepared.log
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("log_replay", LogReplaySource(
+        log.t, log.q, log.v, log.tau, log.X_PO_true))
+    estimator, loggers = add_estimator(
+        builder, setup,
+        [source.GetOutputPort(name) for name in ("q", "v", "tau", "sample_time")],
+        X_PO_init=X_PO_init)
+    visualizer = None
+    if meshcat is not None:
+        truth = source.GetOutputPort("X_PO_true") if source.HasOutputPort("X_PO_true") else None
+        visualizer = add_replay_view(builder, setup, source.GetOutputPort("q"), truth,
+                                     meshcat, X_WP)
+        add_estimate_visualizer(builder, estimator, meshcat, X_WP, truth)
+    diagram = builder.Build()
+    diagram.set_name("drake_inhand_replay")
+    return ReplayDiagram(diagram, source, estimator, loggers, visualizer)
+
+
+@dc.dataclass
+class ReplayResult:
+    scenario_name: str
+    prepared: PreparedLog
+    estimate: EstimateLog
+    wall_time_s: float
+    # The log's t (JointLog.t) of the replay's time 0, the first sample.
+    start_time: float
+    link_names: list[str] = dc.field(default_factory=list)
+    symmetry_axis_O: list | None = None
+    html_path: Path | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.prepared.log.t[-1] - self.prepared.log.t[0])
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.duration_s / self.wall_time_s
+
+    @property
+    def log_times(self) -> np.ndarray:
+        """The estimates' sample stamps on the log's clock (s)."""
+        return self.estimate.t + self.start_time + self.prepared.log.time_offset
+
+    def summary(self) -> dict:
+        log = self.prepared.log
+        return {
+            "scenario": self.scenario_name,
+            "log": log.source,
+            "samples": log.num_samples,
+            "time_span_s": list(log.time_span),
+            "duration_s": self.duration_s,
+            "realtime_factor": self.realtime_factor,
+            "warnings": list(self.prepared.warnings),
+            "estimator": self.estimate.summary(log, self.symmetry_axis_O, self.start_time),
+        }
+
+
+def run_replay(name: str, source: Scenario | EstimationSetup, prepared: PreparedLog, *,
+               meshcat=None, html: Path | None = None, realtime_rate: float = 0.0,
+               progress: bool = True) -> ReplayResult:
+    """Runs the replay diagram over the whole log and collects the estimates; ``source`` is
+    an estimation setup, or a scenario, which carries one."""
+    setup, X_PO_init, camera = replay_setup(source, prepared)
+    replay = build_replay(setup, prepared, meshcat, camera.X_WP, X_PO_init)
+    duration = replay.source.duration
+    # Just past the estimator's first tick at or after the last sample, which takes it.
+    period = setup.estimator.period
+    end = period * np.ceil((duration - STAMP_TOLERANCE) / period) + STAMP_TOLERANCE
+    simulator, wall_time, html_path = run_diagram(
+        replay.diagram, camera, end, duration, name, meshcat=meshcat,
+        visualizer=replay.visualizer, html=html, realtime_rate=realtime_rate,
+        progress=progress, unit="log s")
+    estimate = EstimateLog.from_loggers(replay.loggers, simulator.get_context(),
+                                        replay.estimator)
+    return ReplayResult(name, prepared, estimate, wall_time, replay.source.start_time,
+                        replay.estimator.link_names, setup.symmetry_axis_O or None,
+                        html_path)

@@ -1,0 +1,1 @@
+"""Drake LeafSystems: the estimator, the joint sensor model, truth, support, log replay and Meshcat views."""

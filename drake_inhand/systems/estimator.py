@@ -1,0 +1,297 @@
+"""InHandPoseEstimator: the paper's EKF as a Drake LeafSystem."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from drake_inhand.estimation.inhand_filter import FilterState, InHandFilter, initial_state
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.setup import EstimationSetup
+
+
+@dc.dataclass(frozen=True)
+class ContactEstimate:
+    """An estimated contact, in the palm frame P."""
+
+    link: str
+    p_PC: np.ndarray  # (3,) contact point on the object
+    p_PCf: np.ndarray  # (3,) contact point on the finger, at the measured joint angles
+    n_P: np.ndarray  # (3,) outward object normal
+    force: float  # N
+    force_sigma: float  # N, 1σ
+
+
+class StepTimer:
+    """Wall time of each filter step, kept beside the system rather than in its state (a
+    wall clock is no part of the estimate): (sample stamp, seconds) per step taken."""
+
+    def __init__(self):
+        self.stamps: list[float] = []
+        self.seconds: list[float] = []
+
+    def record(self, stamp: float, seconds: float) -> None:
+        self.stamps.append(stamp)
+        self.seconds.append(seconds)
+
+    def at(self, stamps: np.ndarray) -> np.ndarray:
+        """The step time (s) of the last step taken at each of ``stamps``; NaN for none."""
+        last = dict(zip(self.stamps, self.seconds, strict=True))
+        return np.array([last.get(float(t), np.nan) for t in stamps])
+
+    def clear(self) -> None:
+        self.stamps.clear()
+        self.seconds.clear()
+
+
+@dc.dataclass
+class EstimatorDiagnostics:
+    """How the filter is doing: the last step's NIS and the running counts."""
+
+    time: float = float("nan")
+    nis: float = 0.0
+    nis_dof: int = 0
+    num_contacts: int = 0
+    rejected_samples: int = 0
+    rejected_updates: int = 0
+    # Joint position readings replaced because their velocity said they were stuck.
+    replaced_readings: int = 0
+    contacts_added: int = 0
+    contacts_removed: int = 0
+    steps: int = 0
+    recent_events: list = dc.field(default_factory=list)
+
+
+# Layout of the ``diagnostics_vector`` output port: the numeric fields above, in order.
+DIAGNOSTICS = tuple(f.name for f in dc.fields(EstimatorDiagnostics) if f.name != "recent_events")
+
+
+class InHandPoseEstimator(LeafSystem):
+    """Estimates X_PO, the contacts and their forces from joint q, v and τ.
+
+    The estimator owns its model (``EstimatorModel``): the hand and the object built from the
+    same scenario files as the simulator, with the hand welded at the palm and the object free
+    at the *estimated* pose. It never reads the simulator's true state or its SceneGraph: that
+    SceneGraph knows the true object pose, which is exactly what is being estimated.
+
+    Each period it predicts the object's motion from the fingers' (eq. 6), corrects with the
+    joint position and torque models (eqs. 7–13), and drops and adds contacts (eqs. 21–25).
+    A sample that is NaN, infinite or of the wrong size is rejected and counted; the estimate
+    is kept. State: one abstract FilterState of variable size (6 + 3n).
+
+    .. pydrake_system::
+        name: InHandPoseEstimator
+        input_ports:
+        - q
+        - v
+        - tau
+        - sample_time (optional)
+        - X_PO_init (optional)
+        output_ports:
+        - X_PO
+        - X_PO_matrix
+        - pose_covariance
+        - contacts
+        - in_contact
+        - contact_forces
+        - contact_force_sigmas
+        - diagnostics
+        - diagnostics_vector
+    """
+
+    def __init__(self, setup: EstimationSetup, *, X_PO_init: RigidTransform | None = None):
+        super().__init__()
+        model = EstimatorModel(setup)
+        config, sensing = setup.estimator, setup.sensing
+        m = model.num_joints
+        self._order = _input_order(setup.joint_names, model.joint_names)
+        self._filter = InHandFilter(model, config, sensing.sigma_q, sensing.sigma_v,
+                                    sensing.sigma_tau, sensing.torque_kind)
+        # A pose given as such is taken to the bit; the setup's passes through roll-pitch-yaw.
+        X_PO_init = setup.X_PO_init if X_PO_init is None else X_PO_init
+        P_pose_init = setup.initial_estimate.covariance()
+        self._setup = copy.deepcopy(setup)
+        self.step_timer = StepTimer()
+        self._link_names = list(model.link_names)
+        self._link_is_felt = list(model.link_is_felt)
+        self._q_port = self.DeclareVectorInputPort("q", m)
+        self._v_port = self.DeclareVectorInputPort("v", m)
+        self._tau_port = self.DeclareVectorInputPort("tau", m)
+        # Optional: the time stamp of the sample on q, v, tau. Sample clocks and the filter's
+        # periodic events drift apart by round-off, so the stamp says which sample this is.
+        self._sample_time_port = self.DeclareVectorInputPort("sample_time", 1)
+        self._X_PO_init_port = self.DeclareAbstractInputPort(
+            "X_PO_init", AbstractValue.Make(RigidTransform()))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(
+            initial_state(X_PO_init, P_pose_init, config)))
+        self._P_pose_init = np.array(P_pose_init, dtype=float)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._step)
+        self._pose_port = self.DeclareAbstractOutputPort(
+            "X_PO", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose)
+        self.DeclareVectorOutputPort("X_PO_matrix", 16, self._calc_pose_matrix)
+        self.DeclareVectorOutputPort("pose_covariance", 36, self._calc_covariance)
+        self.DeclareAbstractOutputPort(
+            "contacts", lambda: AbstractValue.Make([]), self._calc_contacts)
+        self.DeclareVectorOutputPort("in_contact", len(self._link_names), self._calc_in_contact)
+        self.DeclareVectorOutputPort("contact_forces", len(self._link_names),
+                                     self._calc_contact_forces)
+        self.DeclareVectorOutputPort("contact_force_sigmas", len(self._link_names),
+                                     self._calc_contact_force_sigmas)
+        self.DeclareAbstractOutputPort(
+            "diagnostics", lambda: AbstractValue.Make(EstimatorDiagnostics()),
+            self._calc_diagnostics)
+        self.DeclareVectorOutputPort("diagnostics_vector", len(DIAGNOSTICS),
+                                     self._calc_diagnostics_vector)
+
+    @property
+    def setup(self) -> EstimationSetup:
+        """The setup the estimator was built from (a copy: changing it changes nothing)."""
+        return self._setup
+
+    @property
+    def model(self) -> EstimatorModel:
+        """The estimator's own model of hand and object."""
+        return self._filter.model
+
+    @property
+    def link_names(self) -> list[str]:
+        return list(self._link_names)
+
+    @property
+    def link_is_felt(self) -> list[bool]:
+        """Per link: does a contact there load a joint (False for links welded to the palm)."""
+        return list(self._link_is_felt)
+
+    # -- accessors in the style of Drake's GaussianStateObserver -------------------------
+    def get_estimated_pose_output_port(self):
+        return self._pose_port
+
+    def filter_state(self, context) -> FilterState:
+        """The whole filter state in ``context`` (the estimator's own), to read, not write."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def SetStateEstimateAndCovariance(self, context, X_PO: RigidTransform, P: np.ndarray):
+        """Restarts the filter at X_PO with the 6x6 pose covariance P (no contacts)."""
+        state = initial_state(X_PO, P, self._filter.config)
+        context.get_mutable_abstract_state(self._state_index).set_value(state)
+
+    def GetStateEstimate(self, context) -> RigidTransform:
+        return self.filter_state(context).X_PO
+
+    def GetStateCovariance(self, context) -> np.ndarray:
+        """The full error-state covariance (6 + 3n square)."""
+        return self.filter_state(context).P.copy()
+
+    # -- events -------------------------------------------------------------------------
+    def _initialize(self, context, state):
+        if self._X_PO_init_port.HasValue(context):
+            fresh = initial_state(self._X_PO_init_port.Eval(context), self._P_pose_init,
+                                  self._filter.config)
+            state.get_mutable_abstract_state(self._state_index).set_value(fresh)
+
+    def _step(self, context, state):
+        start = time.perf_counter()
+        # Drake hands the update a deep copy of the context's state: mutate it in place.
+        filter_state = state.get_mutable_abstract_state(self._state_index).get_mutable_value()
+        t = (self._sample_time_port.Eval(context)[0] if self._sample_time_port.HasValue(context)
+             else context.get_time())
+        q, v, tau = (self._q_port.Eval(context), self._v_port.Eval(context),
+                     self._tau_port.Eval(context))
+        if self._order is not None:
+            q, v, tau = q[self._order], v[self._order], tau[self._order]
+        steps = filter_state.steps
+        self._filter.step(filter_state, t, q, v, tau)
+        if filter_state.steps != steps:
+            self.step_timer.record(float(t), time.perf_counter() - start)
+
+    # -- outputs ------------------------------------------------------------------------
+    def _calc_pose(self, context, output):
+        output.set_value(self.filter_state(context).X_PO)
+
+    def _calc_pose_matrix(self, context, output):
+        output.SetFromVector(self.filter_state(context).X_PO.GetAsMatrix4().ravel())
+
+    def _calc_covariance(self, context, output):
+        output.SetFromVector(self.filter_state(context).P[:6, :6].ravel())
+
+    def _calc_contacts(self, context, output):
+        state = self.filter_state(context)
+        estimates = []
+        for i, contact in enumerate(state.contacts):
+            estimates.append(ContactEstimate(
+                link=self._link_names[contact.link],
+                p_PC=state.R_PO @ contact.p_OCo + state.p_PO, p_PCf=contact.p_PCf.copy(),
+                n_P=state.R_PO @ contact.n_O,
+                force=contact.force, force_sigma=self._force_sigma(state, i)))
+        output.set_value(estimates)
+
+    def _calc_in_contact(self, context, output):
+        touching = np.zeros(len(self._link_names))
+        for contact in self.filter_state(context).contacts:
+            touching[contact.link] = 1.0
+        output.SetFromVector(touching)
+
+    def _per_link_forces(self, context, sigmas: bool) -> np.ndarray:
+        state = self.filter_state(context)
+        values = np.zeros(len(self._link_names))
+        for i, contact in enumerate(state.contacts):
+            values[contact.link] = self._force_sigma(state, i) if sigmas else contact.force
+        return values
+
+    def _force_sigma(self, state: FilterState, i: int) -> float:
+        # Contact i's block is [ξ (2), normal force, friction…] after the pose's 6.
+        index = 6 + self._filter.block * i + 2
+        return float(np.sqrt(state.P[index, index]))
+
+    def _calc_contact_forces(self, context, output):
+        """Per link, the normal force (N) of its contact; 0 without one."""
+        output.SetFromVector(self._per_link_forces(context, sigmas=False))
+
+    def _calc_contact_force_sigmas(self, context, output):
+        """Per link, the 1σ of its contact's normal force (N); 0 without one."""
+        output.SetFromVector(self._per_link_forces(context, sigmas=True))
+
+    def _calc_diagnostics(self, context, output):
+        state = self.filter_state(context)
+        output.set_value(EstimatorDiagnostics(
+            **{name: getattr(state, name) for name in DIAGNOSTICS},
+            recent_events=list(state.recent_events)))
+
+    def _calc_diagnostics_vector(self, context, output):
+        state = self.filter_state(context)
+        output.SetFromVector([getattr(state, name) for name in DIAGNOSTICS])
+
+
+def _input_order(joint_names: list[str], model_joints: list[str]) -> np.ndarray | None:
+    """Indices that put inputs ordered as ``joint_names`` into model joint order; None when
+    the orders agree (or ``joint_names`` is empty: the model's order)."""
+    if not joint_names or list(joint_names) == list(model_joints):
+        return None
+    missing = [name for name in model_joints if name not in joint_names]
+    unknown = [name for name in joint_names if name not in model_joints]
+    if missing or unknown:
+        raise ValueError(f"setup field 'joint_names' does not match the hand model: missing "
+                         f"{missing}, unknown {unknown}; the model's joints are {model_joints}")
+    return np.array([joint_names.index(name) for name in model_joints])
+
+
+def add_inhand_pose_estimator(builder, setup: EstimationSetup, *, q=None, v=None, tau=None,
+                              sample_time=None, X_PO_init: RigidTransform | None = None,
+                              name: str = "estimator") -> InHandPoseEstimator:
+    """Adds the estimator of ``setup`` to ``builder`` (a DiagramBuilder) and connects the
+    given output ports to its inputs: ``q``, ``v`` and ``tau`` (each m-vectors in the order of
+    ``setup.joint_names``) and, optionally, ``sample_time`` (the samples' stamp, s). A port
+    left None stays unconnected, to be connected or exported by the caller. ``X_PO_init``
+    replaces the setup's initial estimate."""
+    estimator = builder.AddNamedSystem(name, InHandPoseEstimator(setup, X_PO_init=X_PO_init))
+    for port_name, port in (("q", q), ("v", v), ("tau", tau), ("sample_time", sample_time)):
+        if port is not None:
+            builder.Connect(port, estimator.GetInputPort(port_name))
+    return estimator
