@@ -440,7 +440,7 @@ def test_a_held_links_lagging_force_does_not_add_the_other_links_of_its_finger()
     on joints of its own, is, with its own force."""
     from drake_inhand.estimation import grasp_models as gm
     from drake_inhand.estimation.inhand_filter import Contact
-    from drake_inhand.model.estimator_model import LinkObjectDistance
+    from drake_inhand.estimation.geometry import LinkObjectDistance
 
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))

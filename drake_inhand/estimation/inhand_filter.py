@@ -20,9 +20,9 @@ from drake_inhand.estimation import contact_detection as cd
 from drake_inhand.estimation import edge_alignment, ekf, measurement_kernel, motion_kernel
 from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation.estimator_config import EstimatorConfig
+from drake_inhand.estimation.geometry import GraspGeometry
 from drake_inhand.estimation.joint_readings import screen_readings
 from drake_inhand.estimation.se3 import exp_so3, renormalize
-from drake_inhand.model.estimator_model import EstimatorModel
 
 # A contact's anchor moves within its chart (its tangent plane at the last surface query) until
 # its moves since that query add up to this (m); then the surface is queried again. Off a
@@ -186,7 +186,7 @@ def fused_joint_displacement(q_a, q_b, v_a, v_b, dt: float, sigma_q: float,
 class InHandFilter:
     """The estimator's step function over a FilterState (mutated in place by ``step``)."""
 
-    def __init__(self, model: EstimatorModel, config: EstimatorConfig, sigma_q: float,
+    def __init__(self, model: GraspGeometry, config: EstimatorConfig, sigma_q: float,
                  sigma_v: float, sigma_tau: float, torque_kind: str):
         self.model = model
         self.config = config

@@ -1,7 +1,8 @@
 """The estimator's own model of hand and object: kinematics, Jacobians and signed distance.
 
-It is built from an estimation setup (the same model files as the simulator) but never shares its state: the hand is
-welded with its palm frame P at the origin of this model's world (so W ≡ P here), and the
+It is built from an estimation setup (the same model files as the simulator) but never
+shares the simulator's state: the hand is welded with its palm frame P at the origin of
+this model's world (so W ≡ P here), and the
 object is a free body placed at the *estimated* pose. One scratch context serves every query.
 
 Finger points and their Jacobians come from ``HandKinematics``, built from this plant. The
@@ -13,8 +14,6 @@ come from a second SceneGraph that holds the object alone, at rest in its frame 
 
 from __future__ import annotations
 
-import dataclasses as dc
-
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, GeometrySet, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
@@ -22,6 +21,7 @@ from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirec
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_inhand.estimation.geometry import LinkObjectDistance, SurfacePoint
 from drake_inhand.model import model_files as models
 from drake_inhand.model.convex_distance import ShapeTable, convex_set
 from drake_inhand.model.directives import (
@@ -41,27 +41,6 @@ def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
     one 3×4 matrix crosses it faster than its rotation and translation apart."""
     X34 = X.GetAsMatrix34()
     return X34[:, :3] @ p + X34[:, 3]
-
-
-@dc.dataclass(frozen=True)
-class LinkObjectDistance:
-    """Closest points between one hand link and the object (all in P unless named)."""
-
-    link: int  # index into EstimatorModel.link_names
-    distance: float  # m, negative when penetrating
-    p_PCf: np.ndarray  # (3,) witness point on the link
-    p_LCf: np.ndarray  # (3,) the same point in the link's body frame L
-    p_PCo: np.ndarray  # (3,) witness point on the object
-    n_P: np.ndarray  # (3,) outward unit normal of the object at the contact
-
-
-@dc.dataclass(frozen=True)
-class SurfacePoint:
-    """The nearest point N of the object's surface to a query point, in P."""
-
-    p_PN: np.ndarray  # (3,)
-    n_P: np.ndarray  # (3,) outward unit normal (signed-distance gradient)
-    distance: float  # m, signed distance of the query point
 
 
 class EstimatorModel:
