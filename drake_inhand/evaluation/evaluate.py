@@ -21,12 +21,14 @@ import numpy as np
 
 from drake_inhand.estimation.estimator_config import parse_override
 from drake_inhand.evaluation.bench_cases import calibration_scales
+from drake_inhand.logs.native import save_native_log
 from drake_inhand.sim.scenario import (
     CONTACT_MODELS,
     load_scenario,
     scenario_names,
     validate_scenario,
 )
+from drake_inhand.sim.simulate import run_simulation
 
 # The paper's results (Pfanne & Chalon, Exp. 1-3): final error in mm and degrees.
 PAPER = {
@@ -120,9 +122,6 @@ def estimator_overrides(texts: list[str], names, program: str) -> dict:
 
 def run_one(job: RunJob) -> dict:
     """Simulates one job with the estimator; returns its summary."""
-    from drake_inhand.logs.native import save_native_log
-    from drake_inhand.sim.simulate import run_simulation
-
     scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
                             progress=False)

@@ -1,1 +1,2 @@
-"""The estimator's model of hand and object: model files, kinematics, signed distances, and the estimation setup."""
+"""The estimator's model of hand and object: model files, kinematics, signed distances, and
+the estimation setup. Builds on ``estimation``."""

@@ -1,1 +1,2 @@
-"""Drake LeafSystems: the estimator, the joint sensor model, truth, support, log replay and Meshcat views."""
+"""Drake LeafSystems: the estimator, the joint sensor model, truth, support, log replay and
+Meshcat views. Builds on ``model``, ``logs`` and ``estimation``."""

@@ -23,9 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
+from drake_inhand.estimation.metrics import object_frame_errors
 from drake_inhand.evaluation.bench_cases import FAULT_CASES
 from drake_inhand.evaluation.evaluate import RunJob, job_scenario
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, scenario_names
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.sim.simulation import initial_pose_covariance
 
 # The replayed filter must end within this of the loop's pose (m, and rotation-matrix
 # entries): the same samples through the same code.
@@ -35,12 +40,6 @@ REPLAY_TOLERANCE = 1e-9
 def trace(job: RunJob, start: float, end: float) -> list[dict]:
     """The rows of the steps stamped in [start, end] (s) of ``job``'s run."""
     from pydrake.math import RigidTransform
-
-    from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
-    from drake_inhand.estimation.metrics import object_frame_errors
-    from drake_inhand.model.estimator_model import EstimatorModel
-    from drake_inhand.sim.simulate import run_simulation
-    from drake_inhand.sim.simulation import initial_pose_covariance
 
     scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
@@ -94,8 +93,9 @@ def format_row(row: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.contact_trace",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.contact_trace",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, choices=scenario_names())
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--start", type=float, default=0.0, help="first stamp shown (s)")

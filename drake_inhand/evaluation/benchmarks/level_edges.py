@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.estimation import edge_alignment
 from drake_inhand.evaluation.evaluate import (
     RunJob,
     job_scenario,
@@ -30,7 +31,9 @@ from drake_inhand.evaluation.evaluate import (
     run_all,
     simulated_with,
 )
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import CONTACT_MODELS, estimation_setup, scenario_names
+from drake_inhand.sim.simulate import run_simulation
 
 # The brush grasps: the scenarios whose object is made of boxes.
 DEFAULT_SCENARIOS = ("fingertip_grasp", "inhand_rotation")
@@ -40,10 +43,6 @@ def link_angles(job: RunJob, after: float) -> dict:
     """Per touching box link: (steps, 3) angles (deg) of its box axes to the face plane,
     sorted, from ``after`` on."""
     from pydrake.math import RigidTransform
-
-    from drake_inhand.estimation import edge_alignment
-    from drake_inhand.model.estimator_model import EstimatorModel
-    from drake_inhand.sim.simulate import run_simulation
 
     scenario = copy.deepcopy(job_scenario(job))
     scenario.estimator.enabled = False
@@ -109,8 +108,9 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.level_edges",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.level_edges",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="*", default=list(DEFAULT_SCENARIOS),
                         help=f"default: {' '.join(DEFAULT_SCENARIOS)}")
     parser.add_argument("--seeds", default="0-3")

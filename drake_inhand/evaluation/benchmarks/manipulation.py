@@ -1,7 +1,8 @@
 """The paper's Exp. 3 protocol: tracking starts with the grasp already made, at the
 manipulation.
 
-    python -m drake_inhand.evaluation.benchmarks.manipulation --seeds 0-9 --json out/manipulation.json
+    python -m drake_inhand.evaluation.benchmarks.manipulation --seeds 0-9 \
+        --json out/manipulation.json
 
 In Pfanne & Chalon's Exp. 3 the brush was already held when the estimate began: the vision
 system gave the initial pose of the grasped brush, and the fingers turned it back and forth.
@@ -32,7 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation.estimator_config import parse_override
+from drake_inhand.estimation.inhand_filter import fused_joint_displacement
+from drake_inhand.estimation.se3 import log_so3
 from drake_inhand.evaluation.evaluate import (
     PAPER,
     RunJob,
@@ -44,7 +48,13 @@ from drake_inhand.evaluation.evaluate import (
     simulated_with,
     write_medians_and_runs,
 )
+from drake_inhand.logs.joint_log import from_native
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.replay import prepare_log, run_replay
 from drake_inhand.sim.scenario import CONTACT_MODELS, estimation_setup
+from drake_inhand.sim.simulate import manipulation_start, run_simulation
+from drake_inhand.sim.simulation import vision_initial_estimate
+from drake_inhand.systems.sensors import STAMP_TOLERANCE, JointSensorConfig
 from drake_inhand.systems.truth import MIN_CONTACT_FORCE
 
 DEFAULT_SCENARIO = "inhand_rotation"
@@ -72,8 +82,6 @@ class WindowJob:
 
 def window_start(job: WindowJob) -> float:
     """The time (s) the replay starts at, inside the simulated run."""
-    from drake_inhand.sim.simulate import manipulation_start
-
     scenario = job_scenario(job.run)
     start = manipulation_start(scenario) if job.start is None else job.start
     duration = scenario.duration if job.run.duration is None else job.run.duration
@@ -85,8 +93,6 @@ def window_start(job: WindowJob) -> float:
 
 def log_from(log, start: float):
     """The JointLog ``log`` from its first sample at or after ``start`` (s)."""
-    from drake_inhand.systems.sensors import STAMP_TOLERANCE
-
     window = log.rows(log.t >= start - STAMP_TOLERANCE)
     if window.num_samples < 2:
         raise ValueError(f"{log.source}: fewer than 2 samples from {start} s on")
@@ -105,10 +111,6 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
     model explains even with the contacts right), the number of moving steps, and that summed
     true motion (the path: rad, m)."""
     from pydrake.math import RigidTransform
-
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import fused_joint_displacement
-    from drake_inhand.estimation.se3 import log_so3
 
     if log.num_samples < 2:  # nothing before a window that starts the run
         return {"rotation_error_share": 0.0, "translation_error_share": 0.0, "moving_steps": 0,
@@ -174,9 +176,6 @@ def motion_check(model, log, start: float, scenario, ideal: bool = False) -> dic
 def simulated_log(job: WindowJob, scenario, source: str):
     """``scenario`` simulated for the job's seed and duration without the estimator: a
     JointLog with truth, named ``source``."""
-    from drake_inhand.logs.joint_log import from_native
-    from drake_inhand.sim.simulate import run_simulation
-
     simulated = dc.replace(scenario, estimator=dc.replace(scenario.estimator, enabled=False))
     return from_native(run_simulation(job.run.scenario, simulated, seed=job.run.seed,
                                       duration=job.run.duration, progress=False).log, source)
@@ -185,8 +184,6 @@ def simulated_log(job: WindowJob, scenario, source: str):
 def ideal_sensor_log(job: WindowJob):
     """The job's scenario simulated without the estimator and read by an ideal sensor at the
     scenario's rate (no noise, bias, quantisation or faults): a JointLog with truth."""
-    from drake_inhand.systems.sensors import JointSensorConfig
-
     scenario = job_scenario(job.run)
     ideal = JointSensorConfig(rate_hz=scenario.sensor.rate_hz, sigma_q=0.0, sigma_v=0.0,
                               sigma_tau=0.0, torque_kind=scenario.sensor.torque_kind)
@@ -198,11 +195,10 @@ def exact_motion(job: WindowJob) -> dict:
     """The motion model's check on ``ideal_sensor_log``: what (6) misses with the contacts
     and the joints right. The simulated motion does not depend on the seed (it draws the
     sensor noise and the vision error only), so one run per scenario serves every seed."""
-    from drake_inhand.model.estimator_model import EstimatorModel
-
     scenario = job_scenario(job.run)
     return {"scenario": job.run.scenario,
-            "motion": motion_check(EstimatorModel(estimation_setup(scenario)), ideal_sensor_log(job),
+            "motion": motion_check(EstimatorModel(estimation_setup(scenario)),
+                                   ideal_sensor_log(job),
                                    window_start(job), scenario, ideal=True)}
 
 
@@ -211,10 +207,6 @@ def replay_window(job: WindowJob) -> list[dict]:
     window's start twice, from each of ``STARTS``; returns the two replays' summaries, each
     with the motion model's check of that simulation."""
     from pydrake.math import RigidTransform
-
-    from drake_inhand.model.estimator_model import EstimatorModel
-    from drake_inhand.sim.replay import prepare_log, run_replay
-    from drake_inhand.sim.simulation import vision_initial_estimate
 
     scenario = job_scenario(job.run)
     start = window_start(job)
@@ -319,8 +311,9 @@ def format_contact_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.manipulation",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.manipulation",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="*", default=[DEFAULT_SCENARIO],
                         help=f"default: {DEFAULT_SCENARIO}")
     parser.add_argument("--seeds", default="0-9")

@@ -1,7 +1,8 @@
 """What the true contacts can observe of the object's pose at the end of each run, beside
 the EKF's final error, per axis of the object frame O.
 
-    python -m drake_inhand.evaluation.benchmarks.observability --seeds 0-9 --json out/observability.json
+    python -m drake_inhand.evaluation.benchmarks.observability --seeds 0-9 \
+        --json out/observability.json
 
 Each seeded run (as ``drake-inhand evaluate`` runs it) ends with the object where the
 simulator left it. At that instant the contacts the simulator reports are taken from the
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.estimation.observability import one_look_sigmas, true_contacts
 from drake_inhand.evaluation.evaluate import (
     RunJob,
     estimator_overrides,
@@ -30,7 +32,10 @@ from drake_inhand.evaluation.evaluate import (
     run_all,
     write_medians_and_runs,
 )
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, scenario_names
+from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.sim.simulation import initial_pose_covariance
 
 # Share of the vision prior's σ the contacts must remove for a direction to count as
 # observed: a σ left above 80 % of the prior's is the vision estimate, kept.
@@ -45,11 +50,6 @@ ERROR_KEYS = ("final_position_error_O_mm", "final_rotation_error_O_deg",
 def analyse(job: RunJob) -> dict:
     """One run with the estimator, and what its true contacts at the end observe."""
     from pydrake.math import RigidTransform
-
-    from drake_inhand.estimation.observability import one_look_sigmas, true_contacts
-    from drake_inhand.model.estimator_model import EstimatorModel
-    from drake_inhand.sim.simulate import run_simulation
-    from drake_inhand.sim.simulation import initial_pose_covariance
 
     scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
@@ -106,8 +106,9 @@ def format_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.observability",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.observability",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="*", default=None, help="default: all")
     parser.add_argument("--seeds", default="0-9")
     parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")

@@ -1,4 +1,5 @@
-"""Real-time factor of the simulated scenarios: ``python -m drake_inhand.evaluation.benchmarks.realtime``.
+"""Real-time factor of the simulated scenarios:
+``python -m drake_inhand.evaluation.benchmarks.realtime``.
 
 Runs each scenario for its full duration with Meshcat and the progress bar off, ``--repeats``
 times, prints a table and optionally writes the numbers with the machine's description to

@@ -26,6 +26,7 @@ from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.logs import writers
 from drake_inhand.logs.native import NativeLog, save_native_log
 from drake_inhand.logs.open_log import open_log
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.replay import prepare_log, run_replay
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
 from drake_inhand.sim.simulate import run_simulation
@@ -118,14 +119,13 @@ def measure(name: str, kind: str, path: Path, period: float | None) -> dict:
 
 
 def _model_joints(scenario) -> list[str]:
-    from drake_inhand.model.estimator_model import EstimatorModel
-
     return EstimatorModel(estimation_setup(scenario)).joint_names
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.replay",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.replay",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="power_grasp")
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--period", type=float, help="estimator period (s); default: scenario")

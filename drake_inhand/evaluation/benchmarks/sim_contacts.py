@@ -2,7 +2,8 @@
 the object, the force it carries and the normal, beside the estimator's model of the same
 geometry at the simulator's true configuration.
 
-    python -m drake_inhand.evaluation.benchmarks.sim_contacts --scenario fingertip_grasp --times 1 2 2.5
+    python -m drake_inhand.evaluation.benchmarks.sim_contacts --scenario fingertip_grasp \
+        --times 1 2 2.5
 
 The estimator's models hold a touching link on the object's surface (gap 0); a simulated
 contact is compliant, and where a link sinks into the object by millimetres, that depth is an
@@ -25,15 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
+from drake_inhand.sim.simulation import HAND, build_simulation
 
 
 def sample(name: str, times: list[float]) -> list[dict]:
     """The simulator's hand–object point contacts at each of ``times`` (s, increasing)."""
     from pydrake.systems.analysis import Simulator
-
-    from drake_inhand.model.estimator_model import EstimatorModel
-    from drake_inhand.sim.simulation import HAND, build_simulation
 
     _, scenario = load_scenario(name)
     if scenario.plant_config.contact_model != "point":
@@ -96,8 +96,9 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.sim_contacts",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.sim_contacts",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, choices=scenario_names())
     parser.add_argument("--times", type=float, nargs="+", required=True,
                         help="simulated times (s), increasing")

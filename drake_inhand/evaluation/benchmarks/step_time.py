@@ -88,8 +88,9 @@ def busy_step_times(estimate, min_contacts: int) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.step_time",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.step_time",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["fingertip_grasp", "power_grasp"])
     parser.add_argument("--period", type=float, default=0.001)
     parser.add_argument("--min-contacts", type=int, default=4)
