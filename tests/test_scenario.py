@@ -169,6 +169,16 @@ def set_attribute(getter, name, value):
             ["plant_config.contact_model", "'hydroelastic'", "hydroelastic_with_fallback"],
             id="strict hydroelastic, which fails on the hand's rigid pairs",
         ),
+        pytest.param(
+            set_attribute(lambda s: s.hand, "kp", float("inf")),
+            ["hand.kp", "inf"],
+            id="infinite joint stiffness",
+        ),
+        pytest.param(
+            set_attribute(lambda s: s.hand, "kd", -0.1),
+            ["hand.kd", "-0.1"],
+            id="negative joint damping gain",
+        ),
     ],
 )
 def test_bad_values_name_file_and_field(tmp_path, change, names):

@@ -15,7 +15,8 @@ from drake_inhand.logs.native import load_native_log
 from drake_inhand.model.model_files import ALLEGRO_JOINT_NAMES, DEFAULT_DAMPING
 from drake_inhand.sim.scenario import DIAGRAMS_DIR, load_scenario, scenario_names
 from drake_inhand.sim.simulate import run_simulation
-from drake_inhand.sim.simulation import HAND, build_simulation, hand_joints
+from drake_inhand.model.directives import HAND, hand_joints
+from drake_inhand.sim.simulation import build_simulation
 from drake_inhand.systems.sensors import standard_normal_draws
 
 SMOKE_DURATION = 0.3
@@ -392,3 +393,19 @@ def test_the_in_hand_rotation_keeps_the_same_four_links_in_contact_while_it_turn
     known = (*steady, "link_11.0_tip", "link_15.0_tip")
     assert [link for link, share in touching.items() if share > 0.0 and link not in known] == []
     assert true_motion(log.t, log.X_PO_true, start)["rotation_range_deg"] > 40.0
+
+
+def test_the_hand_gains_of_a_scenario_take_effect():
+    """hand.kp and hand.kd reach the plant's PD controllers: stiffer joints close faster."""
+    name, scenario = load_scenario("power_grasp")
+    scenario.estimator.enabled = False
+    stiff = copy.deepcopy(scenario)
+    stiff.hand.kp, stiff.hand.kd = 30.0, 0.3
+    logs = [simulate(name, s, 0.2).log for s in (scenario, stiff)]
+    gap = np.abs(logs[0].q - logs[1].q).max()
+    assert gap > 1e-3
+    sim = build_simulation(stiff, with_estimator=False)
+    hand = sim.plant.GetModelInstanceByName(HAND)
+    for index in sim.plant.GetJointActuatorIndices(hand):
+        gains = sim.plant.get_joint_actuator(index).get_controller_gains()
+        assert (gains.p, gains.d) == (30.0, 0.3)

@@ -184,8 +184,10 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
              "must be true: the sensor and truth samplers count on it to pair each sample "
              "with the plant state it belongs to")
     _require(len(scenario.gravity_W) == 3, where, "gravity_W", "must have 3 entries")
-    _require(scenario.hand.kp > 0 and scenario.hand.kd >= 0, where, "hand.kp/kd",
-             "must be positive (kp) and non-negative (kd)")
+    _require(np.isfinite(scenario.hand.kp) and scenario.hand.kp > 0, where, "hand.kp",
+             f"must be a finite gain > 0 N·m/rad, got {scenario.hand.kp}")
+    _require(np.isfinite(scenario.hand.kd) and scenario.hand.kd >= 0, where, "hand.kd",
+             f"must be a finite gain >= 0 N·m·s/rad, got {scenario.hand.kd}")
     axis = scenario.object.symmetry_axis_O
     _require(len(axis) in (0, 3), where, "object.symmetry_axis_O",
              f"must be empty or a 3-vector, got {axis}")

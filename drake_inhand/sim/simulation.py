@@ -16,7 +16,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant
-from pydrake.multibody.tree import PdControllerGains
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
     Demultiplexer,
@@ -135,9 +135,12 @@ def build_simulation(scenario: Scenario, *, seed: int = 0, meshcat=None,
         raise ScenarioError(f"{where}: cannot load the models: {error}") from error
     hand_instance = plant.GetModelInstanceByName(HAND)
     object_instance = plant.GetModelInstanceByName(OBJECT)
+    # Before Finalize() the plant lists no actuators per model instance: ask each one.
     gains = PdControllerGains(p=scenario.hand.kp, d=scenario.hand.kd)
-    for index in plant.GetJointActuatorIndices(hand_instance):
-        plant.get_joint_actuator(index).set_controller_gains(gains)
+    for i in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(i))
+        if actuator.model_instance() == hand_instance:
+            actuator.set_controller_gains(gains)
     plant.Finalize()
 
     joints = hand_joints(plant, hand_instance)
