@@ -17,7 +17,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
 
 from drake_inhand.model import model_files as models
-from drake_inhand.model.mesh_convert import read_stl, write_obj
+from drake_inhand.model.mesh_convert import read_stl, stl_to_obj
 
 # A unit square in z=0 as two triangles sharing the edge (1,0,0)-(0,1,0), plus a triangle
 # that collapses to a segment (two equal corners) and must be dropped.
@@ -49,8 +49,9 @@ def ascii_stl_text(triangles: np.ndarray) -> str:
     return "\n".join(lines + ["endsolid square"]) + "\n"
 
 
-def assert_is_square(vertices: np.ndarray, faces: np.ndarray) -> None:
+def assert_is_square(mesh) -> None:
     # Shared corners merged: 4 vertices, not 6; the collapsed triangle is gone.
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     assert vertices.shape == (4, 3)
     assert faces.shape == (2, 3)
     assert faces.dtype.kind == "i"
@@ -62,23 +63,35 @@ def test_read_binary_stl_merges_shared_corners(tmp_path):
     # Header starting with "solid", as some CAD exporters write: must still read as binary.
     triangles = np.concatenate([SQUARE_TRIANGLES, COLLAPSED_TRIANGLE])
     path.write_bytes(binary_stl_bytes(triangles, header=b"solid exported by CAD"))
-    assert_is_square(*read_stl(path))
+    assert_is_square(read_stl(path))
 
 
 def test_read_ascii_stl_merges_shared_corners(tmp_path):
     path = tmp_path / "square.stl"
     path.write_text(ascii_stl_text(np.concatenate([SQUARE_TRIANGLES, COLLAPSED_TRIANGLE])))
-    assert_is_square(*read_stl(path))
+    assert_is_square(read_stl(path))
+
+
+def test_corners_closer_than_the_rounding_merge(tmp_path):
+    path = tmp_path / "square.stl"
+    nudged = SQUARE_TRIANGLES.copy()
+    nudged[1, 0, 1] = 2e-10  # the shared corner (1, 0, 0), 0.2 nm off in the second triangle
+    path.write_text(ascii_stl_text(nudged))
+    assert len(read_stl(path).vertices) == 4
+    assert len(read_stl(path, decimals=12).vertices) == 5
 
 
 def test_truncated_binary_stl_raises_naming_the_file(tmp_path):
     path = tmp_path / "cut_short.stl"
     path.write_bytes(binary_stl_bytes(SQUARE_TRIANGLES, header=b"binary")[:-7])
-    # 84 + 2*50 = 184 bytes announced, 177 present.
-    with pytest.raises(ValueError, match=r"cut_short\.stl.*184 bytes.*177 bytes"):
+    # 2*50 = 100 bytes of triangles announced, 93 present.
+    with pytest.raises(ValueError, match=r"cut_short\.stl: truncated or corrupt binary.*93 vs 100"):
         read_stl(path)
     path.write_bytes(b"tiny")
-    with pytest.raises(ValueError, match=r"cut_short\.stl: truncated binary STL: 4 bytes"):
+    with pytest.raises(ValueError, match=r"cut_short\.stl: truncated or corrupt binary STL"):
+        read_stl(path)
+    path.write_bytes(binary_stl_bytes(np.full((1, 3, 3), np.nan), header=b"binary"))
+    with pytest.raises(ValueError, match=r"cut_short\.stl: STL has non-finite"):
         read_stl(path)
 
 
@@ -86,32 +99,29 @@ def test_truncated_ascii_stl_raises_naming_the_file(tmp_path):
     path = tmp_path / "cut_text.stl"
     text = ascii_stl_text(SQUARE_TRIANGLES)
     path.write_text(text[: text.rindex("endsolid")])
-    with pytest.raises(ValueError, match=r"cut_text\.stl: truncated ASCII STL"):
+    with pytest.raises(ValueError, match=r"cut_text\.stl: STL holds no triangles"):
         read_stl(path)
     path.write_text(text.replace("vertex 1.000000e+00 1.000000e+00", "vertex 1.0 oops"))
     with pytest.raises(ValueError, match=r"cut_text\.stl: corrupt ASCII STL"):
         read_stl(path)
 
 
-def test_write_obj_has_one_based_faces_and_optional_normals(tmp_path):
-    vertices = SQUARE_TRIANGLES.reshape(-1, 3)[[0, 1, 2, 4]]
-    faces = np.array([[0, 1, 2], [1, 3, 2]])
-    path = tmp_path / "square.obj"
-    write_obj(path, vertices, faces)
-    lines = path.read_text().splitlines()
+def test_stl_to_obj_writes_one_based_faces_rounded_and_without_normals(tmp_path):
+    source = tmp_path / "square.stl"
+    triangles = SQUARE_TRIANGLES + [0.1, 0.2, 0.3]  # 0.1 is not exact in float32
+    source.write_bytes(binary_stl_bytes(triangles, header=b"binary"))
+    target = tmp_path / "square.obj"
+    stl_to_obj(source, target)
+    lines = target.read_text().splitlines()
     v_lines = [line.split() for line in lines if line.startswith("v ")]
     f_lines = [line.split() for line in lines if line.startswith("f ")]
-    np.testing.assert_array_equal(np.array([v[1:] for v in v_lines], dtype=float), vertices)
-    np.testing.assert_array_equal(np.array([f[1:] for f in f_lines], dtype=int), faces + 1)
-    assert not any(line.startswith("vn ") for line in lines)
-
-    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
-    write_obj(path, vertices, faces, normals=normals)
-    lines = path.read_text().splitlines()
-    assert sum(line.startswith("vn 0 0 1") for line in lines) == 4
-    assert [line for line in lines if line.startswith("f ")][1] == "f 2//2 4//4 3//3"
-    with pytest.raises(ValueError, match=r"face indices must lie in \[0, 3\]"):
-        write_obj(path, vertices, faces + 1)
+    vertices = np.array([v[1:] for v in v_lines], dtype=float)
+    faces = np.array([f[1:] for f in f_lines], dtype=int) - 1
+    assert vertices.shape == (4, 3) and faces.shape == (2, 3)
+    # The file's float32 corners, written rounded to 9 decimal places.
+    written = np.round(triangles.astype(np.float32).astype(float), 9)
+    np.testing.assert_array_equal(vertices[faces], written)
+    assert not any(line.startswith(("vn ", "vt ", "mtllib")) for line in lines)
 
 
 @contextlib.contextmanager
@@ -249,7 +259,8 @@ def test_generated_allegro_visuals_are_existing_obj_meshes(cache):
 
     # The OBJ holds the upstream STL's merged mesh.
     source = models.allegro_source_dir() / "meshes" / "link_1.0.STL"
-    vertices, faces = read_stl(source)
+    mesh = read_stl(source)
+    vertices, faces = mesh.vertices, mesh.faces
     obj_lines = (next(p for p in paths if p.name == "link_1.0.obj")).read_text().splitlines()
     assert sum(line.startswith("v ") for line in obj_lines) == len(vertices)
     assert sum(line.startswith("f ") for line in obj_lines) == len(faces)
