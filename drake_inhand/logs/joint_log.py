@@ -1,9 +1,13 @@
-"""JointLog: what every importer returns and the replay consumes.
+"""The log dataclasses: the samples every log holds, and JointLog, what the replay consumes.
 
-A log of joint measurements in the log's own joint order and clock, with what the importer
-noticed on the way (``warnings``). Columns a sample lacks (a joint missing from a message,
-an empty velocity array) are NaN: the estimator rejects and counts such samples, the
-importer's warning says how many. A field absent from the whole log is ``None``.
+:class:`LogSamples` holds the fields a log of joint measurements carries whatever its source:
+the samples, their joint names, and the truth a simulated run adds. :class:`JointLog` is what
+every importer returns and the replay consumes; the native format's
+:class:`~drake_inhand.logs.native.NativeLog` is the same samples with the run's seed.
+
+Columns a sample lacks (a joint missing from a message, an empty velocity array) are NaN: the
+estimator rejects and counts such samples, the importer's warning says how many. A field
+absent from the whole log is ``None``.
 
 Frames: O object, P palm (monogram notation). Units: s, rad, rad/s, N·m, m.
 """
@@ -15,33 +19,32 @@ import dataclasses as dc
 import numpy as np
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS
-from drake_inhand.logs.native import NativeLog
 
 
 @dc.dataclass(eq=False)
-class JointLog:
-    """Joint samples from one log file (and topic or channel).
+class LogSamples:
+    """Joint samples and (optionally) truth, in the log's joint order and clock.
 
     Attributes
     ----------
-    source : where the samples came from, e.g. ``run.bag, topic /joint_states``.
-    t : (N,) sample times in s, strictly increasing, from ``time_offset`` on the log's clock.
-    time_offset : the log-clock time (s) of t = 0. Importers of Unix-time stamps subtract
-        the first stamp in integer ns (µs) first: at 1.7e9 s a double resolves only 2.4e-7 s.
-    joint_names : (m) names of the columns; an LCM log without names uses "0", "1", …
+    t : (N,) sample times in s, strictly increasing.
+    joint_names : (m) names of the columns of q, v and tau.
     q : (N, m) joint positions (rad).
     v : (N, m) joint velocities (rad/s), or None when no sample has any.
     tau : (N, m) joint torques (N·m) of kind ``torque_kind``, or None when no sample has any.
-    torque_kind : "actuator" (net actuator torque) or "external" (caused by contacts).
-    X_PO_true : (N, 4, 4) true object pose in the palm frame, or None.
+    torque_kind : "actuator" (net actuator torque, what a real Allegro reports) or
+        "external" (joint torque caused by contacts, what a DLR torque sensor reports after
+        model compensation).
+    X_PO_true : (N, 4, 4) true pose of the object frame O in the palm frame P per sample,
+        ``[[R_PO, p_PO], [0, 0, 0, 1]]`` with p_PO in m, or None.
     X_PO_init : (4, 4) initial ("vision") estimate of X_PO, or None.
-    contact_link_names, in_contact : true contact state per link, or [] and None.
-    scenario : the scenario the log names (native logs), "" otherwise.
-    warnings : what the importer found and how it dealt with it, one sentence each.
-    indexed : True when joint_names are indices (the log has no names).
+    contact_link_names : (L) links whose true contact state ``in_contact`` records; empty
+        when ``in_contact`` is None.
+    in_contact : (N, L) bool true contact state per sample and link (from a simulator), or
+        None.
+    scenario : the scenario that produced the log, "" when none did.
     """
 
-    source: str
     t: np.ndarray
     joint_names: list[str]
     q: np.ndarray
@@ -53,9 +56,39 @@ class JointLog:
     contact_link_names: list[str] = dc.field(default_factory=list)
     in_contact: np.ndarray | None = None
     scenario: str = ""
-    warnings: list[str] = dc.field(default_factory=list)
-    indexed: bool = False
-    time_offset: float = 0.0
+
+    @property
+    def num_samples(self) -> int:
+        """N."""
+        return len(self.t)
+
+    @property
+    def num_joints(self) -> int:
+        """m."""
+        return len(self.joint_names)
+
+
+@dc.dataclass(eq=False)
+class JointLog(LogSamples):
+    """Joint samples from one log file (and topic or channel), as an importer read them.
+
+    The fields of :class:`LogSamples`, checked on construction (torque kind; shapes of q, v,
+    tau against t and joint_names), and keyword-only:
+
+    Attributes
+    ----------
+    source : where the samples came from, e.g. ``run.bag, topic /joint_states``.
+    warnings : what the importer found and how it dealt with it, one sentence each.
+    indexed : True when joint_names are indices (an LCM log without names uses "0", "1", …).
+    time_offset : the log-clock time (s) of t = 0; t counts from it. Importers of Unix-time
+        stamps subtract the first stamp in integer ns (µs) first: at 1.7e9 s a double
+        resolves only 2.4e-7 s.
+    """
+
+    source: str = dc.field(kw_only=True)
+    warnings: list[str] = dc.field(default_factory=list, kw_only=True)
+    indexed: bool = dc.field(default=False, kw_only=True)
+    time_offset: float = dc.field(default=0.0, kw_only=True)
 
     def __post_init__(self):
         if self.torque_kind not in TORQUE_KINDS:
@@ -67,10 +100,6 @@ class JointLog:
             if value is not None and np.shape(value) != (n, m):
                 raise ValueError(f"{self.source}: {name} has shape {np.shape(value)}, expected "
                                  f"({n}, {m}) for {n} samples of {m} joints")
-
-    @property
-    def num_samples(self) -> int:
-        return len(self.t)
 
     @property
     def time_span(self) -> tuple[float, float]:
@@ -86,13 +115,15 @@ class JointLog:
                           in_contact=pick(self.in_contact), warnings=list(self.warnings))
 
 
-def from_native(log: NativeLog, source: str) -> JointLog:
-    """A native log (already validated by ``load_native_log``) as a JointLog."""
-    return JointLog(source=source, t=log.t, joint_names=list(log.joint_names), q=log.q,
-                    v=log.v, tau=log.tau, torque_kind=log.torque_kind,
-                    X_PO_true=log.X_PO_true, X_PO_init=log.X_PO_init,
-                    contact_link_names=list(log.contact_link_names),
-                    in_contact=log.in_contact, scenario=log.scenario)
+def from_native(log: LogSamples, source: str) -> JointLog:
+    """The samples of ``log`` (e.g. a NativeLog) as a JointLog read from ``source``.
+
+    Arrays are shared, name lists copied.
+    """
+    fields = {field.name: getattr(log, field.name) for field in dc.fields(LogSamples)}
+    fields["joint_names"] = list(log.joint_names)
+    fields["contact_link_names"] = list(log.contact_link_names)
+    return JointLog(source=source, **fields)
 
 
 def monotonic_samples(t: np.ndarray, source: str, what: str = "sample"

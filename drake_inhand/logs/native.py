@@ -55,12 +55,20 @@ An absent optional key is ``None`` in :class:`NativeLog` (``contact_link_names``
 
 import dataclasses as dc
 import os
-import zipfile
-import zlib
 
 import numpy as np
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS
+from drake_inhand.logs.joint_log import LogSamples
+from drake_inhand.logs.npz_archive import (
+    open_npz,
+    read_float_array,
+    read_integer,
+    read_raw,
+    read_string,
+    read_string_list,
+    string_array,
+)
 
 FORMAT_NAME = "drake_inhand.native_log"
 """Value of the ``format`` key."""
@@ -91,59 +99,19 @@ _OPTIONAL_KEYS = ("X_PO_true", "X_PO_init", "contact_link_names", "in_contact")
 
 
 @dc.dataclass(eq=False)
-class NativeLog:
+class NativeLog(LogSamples):
     """One run's measurements and (optionally) truth; see the module docstring for the format.
+
+    The fields of :class:`~drake_inhand.logs.joint_log.LogSamples` (``v`` and ``tau`` are
+    required by the format) and:
 
     Attributes
     ----------
-    t : numpy.ndarray (N,)
-        Sample times in s, strictly increasing.
-    joint_names : list[str] (m)
-        Joint names in the column order of ``q``, ``v``, ``tau``.
-    q : numpy.ndarray (N, m)
-        Measured joint positions in rad.
-    v : numpy.ndarray (N, m)
-        Measured joint velocities in rad/s.
-    tau : numpy.ndarray (N, m)
-        Measured joint torques in N·m, of kind ``torque_kind``.
-    torque_kind : str
-        ``"actuator"`` or ``"external"``.
-    X_PO_true : numpy.ndarray (N, 4, 4) or None
-        True pose of object frame O in palm frame P per sample; None when the log has no truth.
-    X_PO_init : numpy.ndarray (4, 4) or None
-        Initial ("vision") estimate of X_PO; None when absent.
-    contact_link_names : list[str] (L)
-        Links whose true contact state ``in_contact`` records; empty when ``in_contact`` is None.
-    in_contact : numpy.ndarray (N, L) of bool or None
-        True contact state per sample and link, from the simulator.
-    scenario : str
-        Name of the scenario that produced the log.
     seed : int
         Random seed of the run.
     """
 
-    t: np.ndarray
-    joint_names: list[str]
-    q: np.ndarray
-    v: np.ndarray
-    tau: np.ndarray
-    torque_kind: str = "actuator"
-    X_PO_true: np.ndarray | None = None
-    X_PO_init: np.ndarray | None = None
-    contact_link_names: list[str] = dc.field(default_factory=list)
-    in_contact: np.ndarray | None = None
-    scenario: str = ""
     seed: int = 0
-
-    @property
-    def num_samples(self):
-        """N."""
-        return len(self.t)
-
-    @property
-    def num_joints(self):
-        """m."""
-        return len(self.joint_names)
 
 
 def save_native_log(path, log):
@@ -165,7 +133,7 @@ def save_native_log(path, log):
         "scenario": np.array(log.scenario, dtype=str),
         "seed": np.array(log.seed, dtype=np.int64),
         "t": log.t,
-        "joint_names": _string_array(log.joint_names),
+        "joint_names": string_array(log.joint_names),
         "q": log.q,
         "v": log.v,
         "tau": log.tau,
@@ -176,7 +144,7 @@ def save_native_log(path, log):
     if log.X_PO_init is not None:
         arrays["X_PO_init"] = log.X_PO_init
     if log.in_contact is not None:
-        arrays["contact_link_names"] = _string_array(log.contact_link_names)
+        arrays["contact_link_names"] = string_array(log.contact_link_names)
         arrays["in_contact"] = log.in_contact
     temporary = where + ".partial"
     try:
@@ -206,26 +174,7 @@ def load_native_log(path):
         the key.
     """
     where = os.fspath(path)
-    if not os.path.exists(where):
-        raise FileNotFoundError(f"{where}: native log file does not exist")
-    try:
-        with open(where, "rb") as file:
-            magic = file.read(6)
-    except OSError as error:
-        raise ValueError(f"{where}: cannot be read as a native log: {error}") from error
-    if magic.startswith(b"\x93NUMPY"):
-        raise ValueError(f"{where}: is a single .npy array, not an .npz native log archive")
-    if not magic.startswith(b"PK\x03\x04"):
-        raise ValueError(
-            f"{where}: not an .npz native log: not a zip archive (file starts with {magic!r})"
-        )
-    try:
-        archive = np.load(where, allow_pickle=False)
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as error:
-        raise ValueError(
-            f"{where}: not a readable .npz native log (corrupt or truncated zip archive): {error}"
-        ) from error
-    with archive:
+    with open_npz(where, "native log") as archive:
         keys = set(archive.files)
         for key in ("format", "format_version"):
             if key not in keys:
@@ -233,10 +182,10 @@ def load_native_log(path):
                     f"{where}: not a {FORMAT_NAME} file: key '{key}' is missing "
                     f"(keys present: {_quoted(sorted(keys))})"
                 )
-        format_name = _read_string(archive, "format", where)
+        format_name = read_string(archive, "format", where)
         if format_name != FORMAT_NAME:
             raise ValueError(f"{where}: key 'format' is {format_name!r}; expected {FORMAT_NAME!r}")
-        version = _read_integer(archive, "format_version", where)
+        version = read_integer(archive, "format_version", where)
         if version not in SUPPORTED_VERSIONS:
             raise ValueError(
                 f"{where}: format_version {version} is not supported; this version of "
@@ -262,26 +211,23 @@ def load_native_log(path):
             )
             raise ValueError(f"{where}: key '{present}' is present but '{absent}' is missing")
 
-        def optional(key):
-            return _read_array(archive, key, where) if key in keys else None
+        def optional(key, read=read_float_array):
+            return read(archive, key, where) if key in keys else None
 
         log = NativeLog(
-            t=_read_array(archive, "t", where),
-            joint_names=_read_string_list(archive, "joint_names", where),
-            q=_read_array(archive, "q", where),
-            v=_read_array(archive, "v", where),
-            tau=_read_array(archive, "tau", where),
-            torque_kind=_read_string(archive, "torque_kind", where),
+            t=read_float_array(archive, "t", where),
+            joint_names=read_string_list(archive, "joint_names", where),
+            q=read_float_array(archive, "q", where),
+            v=read_float_array(archive, "v", where),
+            tau=read_float_array(archive, "tau", where),
+            torque_kind=read_string(archive, "torque_kind", where),
             X_PO_true=optional("X_PO_true"),
             X_PO_init=optional("X_PO_init"),
-            contact_link_names=(
-                _read_string_list(archive, "contact_link_names", where)
-                if "contact_link_names" in keys
-                else []
-            ),
-            in_contact=optional("in_contact"),
-            scenario=_read_string(archive, "scenario", where),
-            seed=_read_integer(archive, "seed", where),
+            contact_link_names=optional("contact_link_names", read_string_list) or [],
+            # The dtype (bool) is checked with the shapes below.
+            in_contact=optional("in_contact", read_raw),
+            scenario=read_string(archive, "scenario", where),
+            seed=read_integer(archive, "seed", where),
         )
     return _checked(log, where, source="key")
 
@@ -468,69 +414,6 @@ def _check_transforms(X, name, single=False):
             f"(max |R^T R - I| = {orthonormality_error[index]:.3g}, "
             f"det R = {np.linalg.det(R[index]):.9g}; tolerance {ROTATION_TOLERANCE:g})"
         )
-
-
-# --- Reading keys ------------------------------------------------------------------------
-
-
-def _read_raw(archive, key, where):
-    try:
-        return archive[key]
-    except ValueError as error:
-        if "allow_pickle" in str(error):
-            raise ValueError(
-                f"{where}: key '{key}' holds a pickled object array; refusing to unpickle it "
-                "(native logs hold only numeric, bool and unicode arrays)"
-            ) from error
-        raise ValueError(f"{where}: key '{key}' cannot be read: {error}") from error
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as error:
-        raise ValueError(
-            f"{where}: key '{key}' cannot be read (corrupt or truncated file): {error}"
-        ) from error
-
-
-def _read_array(archive, key, where):
-    array = _read_raw(archive, key, where)
-    if key == "in_contact":
-        return array
-    if array.dtype.kind != "f":
-        raise ValueError(f"{where}: key '{key}' has dtype {array.dtype}; expected float64")
-    return array
-
-
-def _read_string(archive, key, where):
-    array = _read_raw(archive, key, where)
-    if array.dtype.kind != "U" or array.shape != ():
-        raise ValueError(
-            f"{where}: key '{key}' has dtype {array.dtype} and shape {array.shape}; expected "
-            "a unicode string of shape ()"
-        )
-    return str(array[()])
-
-
-def _read_string_list(archive, key, where):
-    array = _read_raw(archive, key, where)
-    if array.dtype.kind != "U" or array.ndim != 1:
-        raise ValueError(
-            f"{where}: key '{key}' has dtype {array.dtype} and shape {array.shape}; expected "
-            "a 1-D unicode array of names"
-        )
-    return [str(value) for value in array]
-
-
-def _read_integer(archive, key, where):
-    array = _read_raw(archive, key, where)
-    if array.dtype.kind not in "iu" or array.shape != ():
-        raise ValueError(
-            f"{where}: key '{key}' has dtype {array.dtype} and shape {array.shape}; expected "
-            "an integer of shape ()"
-        )
-    return int(array[()])
-
-
-def _string_array(names):
-    # An empty list gives dtype <U1, still a unicode array (never an object array).
-    return np.array(list(names), dtype=str)
 
 
 def _quoted(names):
