@@ -32,10 +32,12 @@ import numpy as np
 from pydrake.math import RollPitchYaw
 from pydrake.multibody.parsing import PackageMap, Parser
 
+from drake_inhand.model import resources
 from drake_inhand.model.mesh_convert import stl_to_obj
 
-# Top-level models/ folder of the repo (ROS package drake_inhand_models).
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+# The models folder (ROS package drake_inhand_models): a wheel's package data or the
+# checkout's top-level models/ (see drake_inhand.model.resources).
+MODELS_DIR = resources.MODELS_DIR
 MODELS_PACKAGE = "drake_inhand_models"
 
 # Package that holds the generated Allegro model (a folder in the cache).
@@ -165,13 +167,8 @@ def make_package_map(
     ``drake_inhand_models`` is :data:`MODELS_DIR`; ``drake_inhand_allegro`` is the
     generated Allegro model for the given parameters (see :func:`ensure_allegro_model`).
     """
-    if not MODELS_DIR.is_dir():
-        raise FileNotFoundError(
-            f"drake_inhand's models folder {MODELS_DIR} does not exist; drake_inhand must "
-            f"run from its source tree (pip install -e .)"
-        )
     package_map = PackageMap.MakeEmpty()
-    package_map.Add(MODELS_PACKAGE, str(MODELS_DIR))
+    package_map.Add(MODELS_PACKAGE, str(resources.require_folder(MODELS_DIR, "models")))
     allegro_urdf = ensure_allegro_model(damping=damping, kp=kp, kd=kd)
     package_map.Add(ALLEGRO_PACKAGE, str(allegro_urdf.parent))
     return package_map

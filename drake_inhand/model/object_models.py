@@ -1,7 +1,8 @@
 """The grasped objects: geometry written by our own code, checked into ``models/objects``.
 
-``python -m drake_inhand.model.object_models`` regenerates every file; ``tests/test_object_models.py``
-fails if the committed files differ from what this module writes, so they cannot drift apart.
+``python -m drake_inhand.model.object_models`` regenerates every file in a checkout;
+``tests/test_object_models.py`` fails if the committed files differ from what this module
+writes, so they cannot drift apart.
 
 Each object frame O sits at the object's centre of mass. Masses are SI (kg), lengths metres.
 """
@@ -9,11 +10,13 @@ Each object frame O sits at the object's centre of mass. Masses are SI (kg), len
 from __future__ import annotations
 
 import dataclasses as dc
-from pathlib import Path
 
 import numpy as np
 
-OBJECTS_DIR = Path(__file__).resolve().parents[2] / "models" / "objects"
+from drake_inhand.model import resources
+
+# The object models as the package reads them (package://drake_inhand_models/objects/).
+OBJECTS_DIR = resources.MODELS_DIR / "objects"
 
 # Friction of the object surfaces (rubber-like fingertips on plastic).
 MU = 1.0
@@ -207,10 +210,12 @@ def all_object_files() -> dict[str, str]:
 
 
 def main() -> None:
-    OBJECTS_DIR.mkdir(parents=True, exist_ok=True)
+    """Writes every object file into the checkout's ``models/objects`` (never an install)."""
+    objects_dir = resources.source_folder("models") / "objects"
+    objects_dir.mkdir(parents=True, exist_ok=True)
     for name, text in all_object_files().items():
-        (OBJECTS_DIR / name).write_text(text)
-        print(OBJECTS_DIR / name)
+        (objects_dir / name).write_text(text)
+        print(objects_dir / name)
 
 
 if __name__ == "__main__":

@@ -16,12 +16,15 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_inhand.estimation.estimator_config import EstimatorConfig
+from drake_inhand.model import resources
 from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
 from drake_inhand.model.setup import EstimationSetup, InitialEstimate, JointSensing
 from drake_inhand.model.typed_yaml import load_typed
 from drake_inhand.systems.sensors import JointSensorConfig
 
-DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
+# The scenario files: a wheel's package data or the checkout's top-level diagrams/ (see
+# drake_inhand.model.resources).
+DIAGRAMS_DIR = resources.DIAGRAMS_DIR
 
 
 # Simulator contact models a scenario may use (Drake's MultibodyPlantConfig.contact_model).
@@ -142,7 +145,12 @@ def resolve_scenario_path(name_or_path: str) -> Path:
     return candidate
 
 def scenario_names() -> list[str]:
-    return sorted(p.stem for p in DIAGRAMS_DIR.glob("*.yaml"))
+    """The built-in scenarios (the ``*.yaml`` in :data:`DIAGRAMS_DIR`), sorted.
+
+    Raises FileNotFoundError if the diagrams folder is missing (an incomplete install).
+    """
+    diagrams_dir = resources.require_folder(DIAGRAMS_DIR, "diagrams")
+    return sorted(path.stem for path in diagrams_dir.glob("*.yaml"))
 
 def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
     """Loads and checks a scenario; returns (name, scenario). Errors name file and field."""
