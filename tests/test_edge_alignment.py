@@ -129,7 +129,7 @@ def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_mo
     filter_, state, q = thumb_on_the_handle(scenario, model, roll_deg=3.0,
                                             sigma_edge_alignment=0.01)
     contacts = filter_.kinematics(state)
-    J = np.vstack([c.J_PCf for c in contacts])
+    J = contacts.J_stacked
     h, H_theta, _ = filter_.edge_rows(state, J)
     # One row; its value the roll (sin 3° · cos 0), its Jacobian about the handle's axis.
     assert h == pytest.approx([np.sin(np.radians(3.0))], abs=2e-3)
@@ -152,14 +152,14 @@ def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_mo
 def test_no_rows_when_turned_off_or_beside_another_contact_of_the_finger(brush_model):
     scenario, model = brush_model
     filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0, edge_alignment=False)
-    J = np.vstack([c.J_PCf for c in filter_.kinematics(state)])
+    J = filter_.kinematics(state).J_stacked
     assert filter_.edge_rows(state, J) is None
     filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0)
     tip = state.contacts[0]
     state.contacts.append(Contact(link=model.link_names.index("link_15.0_tip"),
                                   p_OCo=tip.p_OCo.copy(), n_O=tip.n_O.copy(),
                                   T_O=tip.T_O.copy(), p_LCf=np.zeros(3), force=1.0))
-    J = np.vstack([c.J_PCf for c in filter_.kinematics(state)])
+    J = filter_.kinematics(state).J_stacked
     assert filter_.edge_rows(state, J) is None
 
 

@@ -545,12 +545,13 @@ def test_a_loaded_contact_whose_finger_left_the_object_is_removed():
         state.P, state.Q_c = np.eye(6 + filter_.block) * 1e-4, np.eye(6 + filter_.block)
         J = np.zeros((3, model.num_joints))
         J[2, :4] = 0.05  # the index finger's joints carry the load
-        contacts = gm.ContactSet([gm.ContactKinematics.trusted(
-            np.array([-0.05, 0.0, 0.011 + gap]), J, state.contacts[0].p_OCo,
-            state.contacts[0].T_O, n_O)])
+        contacts = gm.ContactArrays.stack([gm.ContactKinematics(
+            p_PCf=np.array([-0.05, 0.0, 0.011 + gap]), J_PCf=J,
+            p_OCo=state.contacts[0].p_OCo, T_O=state.contacts[0].T_O, n_O=n_O)])
         tau_ext = np.zeros(model.num_joints)
         tau_ext[:4] = 0.15
-        return len(filter_.drop_contacts(state, 1.0, contacts, tau_ext)), state.recent_events
+        return (filter_.drop_contacts(state, 1.0, contacts, tau_ext).num_contacts,
+                state.recent_events)
 
     assert config.detection_distance < 0.008
     assert cd.contact_weight(3.0, 0.008, config.d_floor) > config.rho_minus
@@ -581,34 +582,6 @@ def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_
     contact = np.diag([config.q_translation] * 3 + [config.q_rotation] * 3)
     np.testing.assert_allclose(state.P - initial_pose_covariance(scenario),
                                free * 0.05 + contact * 0.15, rtol=1e-9)
-
-
-def test_the_contacts_surface_at_a_pose_is_recomputed_when_the_pose_changes():
-    """Slip and the position model share the normals and object points of one pose; an
-    update replaces the pose, and the next use must see the new one."""
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import surface_at_pose
-    from drake_inhand.estimation.se3 import exp_so3
-
-    _, scenario = load_scenario("power_grasp")
-    state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
-    n_O = np.array([0.0, 0.0, 1.0])
-    contacts = gm.ContactSet([gm.ContactKinematics.trusted(
-        np.zeros(3), np.zeros((3, 16)), np.array([0.01, 0.02, 0.03]), gm.tangent_basis(n_O),
-        n_O)])
-
-    def direct():
-        return (contacts[0].n_O @ state.R_PO.T,
-                state.p_PO + state.R_PO @ contacts[0].p_OCo)
-
-    for R_PO, p_PO in ((np.eye(3), np.zeros(3)),
-                       (exp_so3(np.array([0.3, -0.2, 0.1])), np.array([0.1, 0.0, -0.05]))):
-        state.R_PO, state.p_PO = R_PO, p_PO
-        normals, c_o = surface_at_pose(state, contacts)
-        np.testing.assert_allclose(normals[0], direct()[0], atol=1e-15)
-        np.testing.assert_allclose(c_o[0], direct()[1], atol=1e-15)
-    # The same pose gives the very arrays again (nothing recomputed).
-    assert surface_at_pose(state, contacts)[0] is normals
 
 
 def test_the_joints_motion_weighs_the_position_difference_and_the_velocities_by_their_noise():

@@ -1,5 +1,6 @@
-"""Tests of drake_inhand.estimation.grasp_models: every analytic Jacobian against central differences on the
-manifold, the motion model against a known rigid motion, and the contact heuristics."""
+"""Tests of drake_inhand.estimation.grasp_models and torque_models: every analytic Jacobian
+against central differences on the manifold, the motion model against a known rigid motion,
+and the contacts' stacked kinematics."""
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, SpatialInertia
 
 from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation import torque_models as tm
 from drake_inhand.estimation.se3 import exp_so3, retract, skew
 
 NUM_FINGERS = 4
@@ -17,6 +19,7 @@ NUM_JOINTS = NUM_FINGERS * JOINTS_PER_FINGER
 CONTACT_FINGERS = (0, 0, 1, 2, 3)
 SPHERE_RADIUS = 0.04
 SPHERE_CENTRE_O = np.array([0.01, -0.02, 0.03])
+stack = gm.ContactArrays.stack
 
 
 def random_rotation(rng):
@@ -252,17 +255,27 @@ def test_object_contact_point_jacobian_equals_finite_differences(seed, surface, 
     _, X_PO, contacts, forces = case(seed, surface)
     forces = np.repeat(forces[:, None], force_dim, axis=1)
     R = X_PO.rotation().matrix()
-    c_o = gm.object_contact_points(R, X_PO.translation(), contacts)
+    c_o = gm.object_contact_points(R, X_PO.translation(), stack(contacts))
     np.testing.assert_allclose(c_o[2], X_PO @ contacts[2].p_OCo, atol=1e-15)
 
     def points(delta):
         R_d, p_d, moved, _ = perturbed(X_PO, contacts, forces, surface, delta, force_dim)
-        return gm.object_contact_points(R_d, p_d, moved).ravel()
+        return gm.object_contact_points(R_d, p_d, stack(moved)).ravel()
 
     dim = gm.state_dim(len(contacts), force_dim)
     numeric = numerical_jacobian(points, dim, step_for(surface))
-    analytic = gm.object_contact_points_jacobian(R, contacts, force_dim)
+    analytic = gm.object_contact_points_jacobian(R, stack(contacts), force_dim)
     assert_jacobian(analytic, numeric, surface)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_surface_at_a_pose_is_the_anchors_and_normals_moved_with_the_object(seed):
+    _, X_PO, contacts, _ = case(seed, "sphere")
+    R, p = X_PO.rotation().matrix(), X_PO.translation()
+    normals, c_o = gm.surface_at_pose(R, p, stack(contacts))
+    for i, contact in enumerate(contacts):
+        np.testing.assert_allclose(normals[i], R @ contact.n_O, atol=1e-15)
+        np.testing.assert_allclose(c_o[i], X_PO @ contact.p_OCo, atol=1e-15)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -302,10 +315,11 @@ def test_joint_position_model_jacobian_equals_finite_differences(seed, surface, 
 
     def h_q(delta):
         R_d, p_d, moved, _ = perturbed(X_PO, contacts, forces, surface, delta, force_dim)
-        return gm.joint_position_model(q_hat_prev, R_d, p_d, moved, force_dim=force_dim)[0]
+        return gm.joint_position_model(q_hat_prev, R_d, p_d, stack(moved),
+                                       force_dim=force_dim)[0]
 
     _, H = gm.joint_position_model(q_hat_prev, X_PO.rotation().matrix(), X_PO.translation(),
-                                   contacts, force_dim=force_dim)
+                                   stack(contacts), force_dim=force_dim)
     numeric = numerical_jacobian(h_q, gm.state_dim(len(contacts), force_dim), step_for(surface))
     assert np.abs(numeric).max() > 1.0  # the finger points do move the joints
     assert_jacobian(H, numeric, surface)
@@ -318,10 +332,10 @@ def test_joint_innovation_at_measurement_jacobian_is_minus_d_innovation(seed, su
 
     def innovation(delta):
         R_d, p_d, moved, _ = perturbed(X_PO, contacts, forces, surface, delta, 1)
-        return gm.joint_position_innovation_at_measurement(R_d, p_d, moved)[0]
+        return gm.joint_position_innovation_at_measurement(R_d, p_d, stack(moved))[0]
 
     _, H = gm.joint_position_innovation_at_measurement(
-        X_PO.rotation().matrix(), X_PO.translation(), contacts)
+        X_PO.rotation().matrix(), X_PO.translation(), stack(contacts))
     numeric = numerical_jacobian(innovation, gm.state_dim(len(contacts)), step_for(surface))
     # ν = z − h, so ∂ν/∂δy = −H.
     assert_jacobian(H, -numeric, surface)
@@ -333,12 +347,13 @@ def test_joint_position_model_is_q_hat_prev_when_object_points_meet_finger_point
     on_object = [gm.ContactKinematics(p_PCf=c.p_PCf, J_PCf=c.J_PCf, p_OCo=R.T @ (c.p_PCf - p),
                                       T_O=c.T_O, n_O=c.n_O) for c in contacts]
     q_hat_prev = rng.normal(size=NUM_JOINTS)
-    h_q, _ = gm.joint_position_model(q_hat_prev, R, p, on_object)
+    h_q, _ = gm.joint_position_model(q_hat_prev, R, p, stack(on_object))
     np.testing.assert_allclose(h_q, q_hat_prev, atol=1e-14)
-    innovation, _ = gm.joint_position_innovation_at_measurement(R, p, on_object)
+    innovation, _ = gm.joint_position_innovation_at_measurement(R, p, stack(on_object))
     np.testing.assert_allclose(innovation, 0.0, atol=1e-14)
     # And the mismatch of the original contacts does move the joints.
-    assert np.abs(gm.joint_position_model(q_hat_prev, R, p, contacts)[0] - q_hat_prev).max() > 0.01
+    h_q, _ = gm.joint_position_model(q_hat_prev, R, p, stack(contacts))
+    assert np.abs(h_q - q_hat_prev).max() > 0.01
 
 
 def test_both_joint_models_give_the_same_innovation_for_linear_kinematics():
@@ -358,9 +373,9 @@ def test_both_joint_models_give_the_same_innovation_for_linear_kinematics():
 
     def contacts_at(q):
         c_f = (c0 + J @ q).reshape(4, 3)
-        return [gm.ContactKinematics(p_PCf=c_f[i], J_PCf=J[3 * i:3 * i + 3], p_OCo=anchors[i],
-                                     T_O=gm.tangent_basis(normals[i]), n_O=normals[i])
-                for i in range(4)]
+        return stack([gm.ContactKinematics(p_PCf=c_f[i], J_PCf=J[3 * i:3 * i + 3],
+                                           p_OCo=anchors[i], T_O=gm.tangent_basis(normals[i]),
+                                           n_O=normals[i]) for i in range(4)])
 
     q_meas, q_hat_prev = rng.normal(size=m), rng.normal(size=m)
     h_q, H_prev = gm.joint_position_model(q_hat_prev, R, p, contacts_at(q_hat_prev))
@@ -376,7 +391,7 @@ def test_joints_without_contact_keep_q_hat_prev_and_get_zero_rows():
     without_finger_3 = [c for c, finger in zip(contacts, CONTACT_FINGERS, strict=True)
                         if finger != 3]
     h_q, H = gm.joint_position_model(q_hat_prev, X_PO.rotation().matrix(), X_PO.translation(),
-                                     without_finger_3)
+                                     stack(without_finger_3))
     finger_3 = slice(3 * JOINTS_PER_FINGER, 4 * JOINTS_PER_FINGER)
     np.testing.assert_array_equal(h_q[finger_3], q_hat_prev[finger_3])
     np.testing.assert_array_equal(H[finger_3], 0.0)
@@ -385,13 +400,35 @@ def test_joints_without_contact_keep_q_hat_prev_and_get_zero_rows():
 
 def test_joint_models_without_contacts():
     R, p = np.eye(3), np.zeros(3)
-    h_q, H = gm.joint_position_model(np.arange(5.0), R, p, [])
+    none = stack([], num_joints=5)
+    h_q, H = gm.joint_position_model(np.arange(5.0), R, p, none)
     np.testing.assert_array_equal(h_q, np.arange(5.0))
     assert H.shape == (5, 6) and not H.any()
-    innovation, H = gm.joint_position_innovation_at_measurement(R, p, [], num_joints=5)
+    innovation, H = gm.joint_position_innovation_at_measurement(R, p, none)
     assert innovation.shape == (5,) and H.shape == (5, 6) and not H.any()
     with pytest.raises(ValueError, match="num_joints"):
-        gm.joint_position_innovation_at_measurement(R, p, [])
+        stack([])
+    with pytest.raises(ValueError, match="q_hat_prev has 4 joints, but J_PCf has 5"):
+        gm.joint_position_model(np.zeros(4), R, p, none)
+
+
+def test_stacked_contacts_keep_each_contacts_rows_and_check_the_hands_size():
+    _, _, contacts, _ = case(0, "plane")
+    arrays = stack(contacts)
+    assert (arrays.num_contacts, arrays.num_joints) == (len(contacts), NUM_JOINTS)
+    for i, contact in enumerate(contacts):
+        np.testing.assert_array_equal(arrays.J_stacked[3 * i:3 * i + 3], contact.J_PCf)
+    picked = arrays.take([3, 1])
+    for name in ("p_PCf", "J_PCf", "p_OCo", "T_O", "n_O"):
+        np.testing.assert_array_equal(getattr(picked, name),
+                                      [getattr(contacts[3], name), getattr(contacts[1], name)])
+    assert arrays.take([]).J_PCf.shape == (0, 3, NUM_JOINTS)
+    short = gm.ContactKinematics(p_PCf=np.zeros(3), J_PCf=np.zeros((3, 4)), p_OCo=np.zeros(3),
+                                 T_O=contacts[0].T_O, n_O=contacts[0].n_O)
+    with pytest.raises(ValueError, match="contact 1: J_PCf has 4 columns, contact 0 has 16"):
+        stack([contacts[0], short])
+    with pytest.raises(ValueError, match="num_joints = 4, but J_PCf has 16 columns"):
+        stack(contacts, num_joints=4)
 
 
 def test_nearly_singular_finger_direction_is_cut_off_not_amplified():
@@ -402,9 +439,10 @@ def test_nearly_singular_finger_direction_is_cut_off_not_amplified():
     n = np.array([1.0, 0.0, 0.0])
     contact = gm.ContactKinematics(p_PCf=np.array([0.0, 0.0, -1e-3]), J_PCf=J, p_OCo=np.zeros(3),
                                    T_O=gm.tangent_basis(n), n_O=n)
-    h_q, _ = gm.joint_position_model(np.zeros(3), np.eye(3), np.zeros(3), [contact])
+    h_q, _ = gm.joint_position_model(np.zeros(3), np.eye(3), np.zeros(3), stack([contact]))
     np.testing.assert_allclose(h_q, 0.0, atol=1e-15)
-    h_q, _ = gm.joint_position_model(np.zeros(3), np.eye(3), np.zeros(3), [contact], rcond=1e-9)
+    h_q, _ = gm.joint_position_model(np.zeros(3), np.eye(3), np.zeros(3), stack([contact]),
+                                     rcond=1e-9)
     assert h_q[2] == pytest.approx(1e3)  # what the cut-off protects against
 
 
@@ -420,9 +458,9 @@ def test_torque_model_jacobian_equals_finite_differences(seed, surface):
 
     def h_tau(delta):
         R_d, _, moved, forces_d = perturbed(X_PO, contacts, forces, surface, delta, 1)
-        return gm.torque_model(R_d, moved, forces_d.ravel())[0]
+        return tm.torque_model(R_d, stack(moved), forces_d.ravel())[0]
 
-    _, H = gm.torque_model(R, contacts, forces)
+    _, H = tm.torque_model(R, stack(contacts), forces)
     numeric = numerical_jacobian(h_tau, gm.state_dim(len(contacts)), step_for(surface))
     xi_columns = np.concatenate([np.arange(gm.state_dim(5))[gm.contact_position_slice(i)]
                                  for i in range(len(contacts))])
@@ -451,10 +489,10 @@ def test_frictional_torque_model_jacobian_equals_finite_differences(seed):
 
     def h_tau(delta):
         R_d, _, moved, forces_d = perturbed(X_PO, contacts, forces, "plane", delta, 3)
-        return gm.frictional_torque_model(R_d, moved, forces_d)[0]
+        return tm.frictional_torque_model(R_d, stack(moved), forces_d)[0]
 
     R = X_PO.rotation().matrix()
-    h, H = gm.frictional_torque_model(R, contacts, forces)
+    h, H = tm.frictional_torque_model(R, stack(contacts), forces)
     numeric = numerical_jacobian(h_tau, gm.state_dim(len(contacts), 3), STEP)
     np.testing.assert_allclose(H, numeric, atol=ATOL, rtol=0)
     # ĥ is Σ Jᵀ λ with λ = R (n f_n + T f_t), and reduces to (13) without friction.
@@ -462,12 +500,12 @@ def test_frictional_torque_model_jacobian_equals_finite_differences(seed):
                 for c, f in zip(contacts, forces, strict=True))
     np.testing.assert_allclose(h, naive, atol=1e-12)
     normal_only = forces * [1.0, 0.0, 0.0]
-    np.testing.assert_allclose(gm.frictional_torque_model(R, contacts, normal_only)[0],
-                               gm.torque_model(R, contacts, forces[:, 0])[0], atol=1e-12)
+    np.testing.assert_allclose(tm.frictional_torque_model(R, stack(contacts), normal_only)[0],
+                               tm.torque_model(R, stack(contacts), forces[:, 0])[0], atol=1e-12)
 
 
 def test_project_to_cone_clamps_normal_and_friction():
-    projected = gm.project_to_cone([[2.0, 3.0, 4.0], [-1.0, 0.1, 0.0], [3.0, 0.3, -0.4]], 0.5)
+    projected = tm.project_to_cone([[2.0, 3.0, 4.0], [-1.0, 0.1, 0.0], [3.0, 0.3, -0.4]], 0.5)
     np.testing.assert_allclose(projected[0], [2.0, 0.6, 0.8])  # |f_t| 5 → μ f_n = 1
     np.testing.assert_allclose(projected[1], [0.0, 0.0, 0.0])  # pulling: no force at all
     np.testing.assert_allclose(projected[2], [3.0, 0.3, -0.4])  # inside the cone: kept
@@ -477,19 +515,19 @@ def test_project_to_cone_clamps_normal_and_friction():
 def test_torque_model_equals_sum_of_jacobian_transpose_forces(seed):
     _, X_PO, contacts, forces = case(seed, "sphere")
     R = X_PO.rotation().matrix()
-    h_tau, H = gm.torque_model(R, contacts, forces)
+    h_tau, H = tm.torque_model(R, stack(contacts), forces)
     # λ_i = f_i n_i, the force of the object on the finger, stacked; τ = Jᵀ λ.
     lam = np.concatenate([f * (R @ c.n_O) for c, f in zip(contacts, forces, strict=True)])
-    np.testing.assert_allclose(h_tau, gm.stacked_jacobian(contacts).T @ lam, atol=1e-14)
+    np.testing.assert_allclose(h_tau, stack(contacts).J_stacked.T @ lam, atol=1e-14)
     assert not H[:, gm.POSITION_SLICE].any()  # translation does not change the torques
-    h_zero, _ = gm.torque_model(R, [], [], num_joints=NUM_JOINTS)
+    h_zero, _ = tm.torque_model(R, stack([], num_joints=NUM_JOINTS), [])
     np.testing.assert_array_equal(h_zero, np.zeros(NUM_JOINTS))
 
 
 def test_torque_model_rejects_a_force_count_mismatch():
     _, X_PO, contacts, forces = case(0, "plane")
     with pytest.raises(ValueError, match="one per contact"):
-        gm.torque_model(X_PO.rotation().matrix(), contacts, forces[:-1])
+        tm.torque_model(X_PO.rotation().matrix(), stack(contacts), forces[:-1])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -543,11 +581,11 @@ def test_external_torque_from_actuator_matches_drake_dynamics(sign):
     tau_g = plant.CalcGravityGeneralizedForces(context)
     assert abs(tau_g[0]) > 0.01  # gravity matters here
     reported = sign * u_hold  # the source's convention
-    recovered = gm.external_torque_from_actuator(
+    recovered = tm.external_torque_from_actuator(
         [reported], tau_g, plant.GetVelocities(context), [joint.default_damping()], sign=sign)
     np.testing.assert_allclose(recovered, tau_ext, atol=1e-12)
     # Leaving out gravity or damping gets it wrong by exactly their torques.
-    without_gravity = gm.external_torque_from_actuator([reported], [0.0], [0.3], [0.7], sign)
+    without_gravity = tm.external_torque_from_actuator([reported], [0.0], [0.3], [0.7], sign)
     assert without_gravity[0] - tau_ext[0] == pytest.approx(tau_g[0])
 
 
@@ -578,7 +616,7 @@ def test_new_anchor_leaves_the_tangential_measurement_without_pose_information()
     (the bug this guards against made 12 contacts on a bottle pin its axial position)."""
     _, X_PO, contacts, _ = case(0, "plane")
     R = X_PO.rotation().matrix()
-    H = gm.object_contact_points_jacobian(R, contacts[:1], gm.NORMAL_FORCE_DIM)
+    H = gm.object_contact_points_jacobian(R, stack(contacts[:1]), gm.NORMAL_FORCE_DIM)
     G = gm.anchor_sensitivity(R, contacts[0].p_OCo, contacts[0].T_O)
     tangential = (R @ contacts[0].T_O).T @ H  # (2, 9)
     np.testing.assert_allclose(tangential[:, :6] + tangential[:, 6:8] @ G, 0.0, atol=1e-12)

@@ -35,9 +35,9 @@ def random_contacts(model, rng, links):
                           p_LCf=np.zeros(3), force=float(rng.uniform(0.5, 5.0)),
                           friction=rng.normal(size=2))
         contacts.append(contact)
-        kinematics.append(gm.ContactKinematics.trusted(
-            rng.normal(size=3) * 0.05, J, contact.p_OCo, T_O, n_O))
-    return contacts, kinematics
+        kinematics.append(gm.ContactKinematics(
+            p_PCf=rng.normal(size=3) * 0.05, J_PCf=J, p_OCo=contact.p_OCo, T_O=T_O, n_O=n_O))
+    return contacts, gm.ContactArrays.stack(kinematics)
 
 
 @pytest.mark.parametrize("torques_inform_pose", [True, False])
@@ -56,7 +56,7 @@ def test_compiled_measurement_equals_the_numpy_models(fingertip, seed, torques_i
                                          rng.normal(size=3) * 0.05), np.eye(6), config)
     state.contacts, kinematics = random_contacts(model, rng, links)
     tau_ext = rng.normal(size=model.num_joints)
-    J = gm.stacked_jacobian(kinematics)
+    J = kinematics.J_stacked
     rows = np.flatnonzero(np.any(J != 0.0, axis=0))
     compiled = filter_.measurement(state, tau_ext, kinematics, J, rows)
     # Three rows per fingertip sphere, one (its gap) per flat link, then the torques.
@@ -169,7 +169,7 @@ def test_compiled_level_edges_equal_the_numpy_rows(brush, seed):
         contact.T_O = gm.tangent_basis(contact.n_O)
     kinematics = filter_.kinematics(state)
     tau_ext = rng.normal(size=model.num_joints)
-    J = gm.stacked_jacobian(kinematics)
+    J = kinematics.J_stacked
     rows = np.flatnonzero(np.any(J != 0.0, axis=0))
     compiled = filter_.measurement(state, tau_ext, kinematics, J, rows)
     filter_.compiled = False

@@ -1,11 +1,13 @@
-"""The paper's grasp models, eqs. (6), (8)–(13), (21)–(25), with analytic Jacobians: numpy only.
+"""The paper's position and motion models, eqs. (6), (8)–(11), (14), with analytic Jacobians:
+numpy only. The torque models (12)–(13) are in ``torque_models``.
 
-Every function takes the kinematic quantities as arrays; the caller computes them with the
-estimator's own Drake plant (``model_plant.py``). Frames: P palm, O object, L a hand link;
-monogram names (``p_PCf``: finger contact point Cf in P). All SI: m, rad, N, N·m.
+Every function takes the kinematic quantities as arrays (``ContactArrays``); the caller
+computes them with the estimator's model of hand and object (``estimation.geometry``).
+Frames: P palm, O object, L a hand link; monogram names (``p_PCf``: finger contact point Cf
+in P). All SI: m, rad, N, N·m.
 
-Error state (DESIGN.md 3, perturbation convention of ``se3``: ``p ← p + δp``,
-``R ← Exp(δθ) R`` with δθ in P)::
+Error state (docs/design.md, 'Notation and state'; perturbation convention of ``se3``:
+``p ← p + δp``, ``R ← Exp(δθ) R`` with δθ in P)::
 
     y = [δp (3), δθ (3), block_1, …, block_n],   block_i = [ξ_i (2), f_i (force_dim)]
 
@@ -17,8 +19,8 @@ this layout and changes nothing else.
 
 ξ_i is a local chart at the contact's anchor: ``p_OCi = surface(s_i + T_i ξ_i)``, re-anchored to
 ``ξ_i = 0`` after every update, so the models are evaluated and linearised at ξ = 0 and
-``ContactKinematics.p_OCo`` is the anchor itself. Since the closest-point projection onto a
-smooth surface has the tangent projector as its derivative at a surface point,
+``ContactArrays.p_OCo`` holds the anchors themselves. Since the closest-point projection onto
+a smooth surface has the tangent projector as its derivative at a surface point,
 ``∂p_OC/∂ξ = T`` holds exactly at ξ = 0 on curved surfaces too.
 
 Innovation convention of both joint position models: ``ν = z − h``. ``joint_position_model``
@@ -34,7 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drake_inhand.estimation.se3 import cross, exp_so3, renormalize, skew, skew_stack
+from drake_inhand.estimation.se3 import cross, exp_so3, renormalize, skew
 
 POSE_DIM = 6  # [δp (3), δθ (3)]
 POSITION_SLICE = slice(0, 3)  # δp in the error state
@@ -108,7 +110,8 @@ def tangent_basis(n: np.ndarray, reference: np.ndarray | None = None) -> np.ndar
         t1 = t1 / length if length > 0.5 else None
     if t1 is None:
         # Cross n with the coordinate axis least aligned with it: well conditioned for every
-        # n. Written out because np.cross costs ~15 µs, and this runs per contact per step.
+        # n. Written out: np.cross's overhead is large on one vector, and this runs per
+        # contact per step.
         k = int(np.argmin((abs(x), abs(y), abs(z))))
         t1 = (np.array([0.0, z, -y]), np.array([-z, 0.0, x]), np.array([y, -x, 0.0]))[k]
         t1 /= np.sqrt(t1 @ t1)
@@ -127,7 +130,8 @@ def _frozen_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
 
 @dc.dataclass(frozen=True, eq=False)
 class ContactKinematics:
-    """What the models need to know about one contact, at the linearisation point.
+    """One contact's kinematics at the linearisation point, checked on construction: the
+    input of ``ContactArrays.stack`` for callers other than the filter.
 
     Attributes
     ----------
@@ -144,17 +148,7 @@ class ContactKinematics:
     T_O: np.ndarray
     n_O: np.ndarray
 
-    @classmethod
-    def trusted(cls, p_PCf, J_PCf, p_OCo, T_O, n_O) -> ContactKinematics:
-        """Without the checks, for the filter's own data (valid by construction), which it
-        builds for every contact at every step; the arrays are not copied or frozen."""
-        self = object.__new__(cls)
-        # Frozen against assignment, not against filling its own __dict__ (one call).
-        self.__dict__.update(p_PCf=p_PCf, J_PCf=J_PCf, p_OCo=p_OCo, T_O=T_O, n_O=n_O)
-        return self
-
     def __post_init__(self):
-        # Runs on the estimator's hot path (several contacts per step): cheap checks only.
         J = np.asarray(self.J_PCf)
         if J.ndim != 2 or J.shape[0] != 3:
             raise ValueError(f"ContactKinematics.J_PCf has shape {J.shape}, expected (3, m)")
@@ -174,58 +168,73 @@ class ContactKinematics:
         return self.J_PCf.shape[1]
 
 
-class ContactSet(list):
-    """A list of ContactKinematics whose fields are stacked once: the models of one filter
-    step stack the same arrays several times. Treat the stacked arrays as read-only."""
+@dc.dataclass(frozen=True, eq=False)
+class ContactArrays:
+    """The kinematics of n contacts stacked, at the linearisation point: what the models read.
 
-    def stacked(self, name: str) -> np.ndarray:
-        cache = self.__dict__.setdefault("_stacked", {})
-        if name not in cache:
-            cache[name] = _stack([getattr(c, name) for c in self])
-        return cache[name]
+    Attributes
+    ----------
+    p_PCf : (n, 3) finger contact points Cf in P at the linearisation joint angles.
+    J_PCf : (n, 3, m) translational Jacobians of the Cf in P w.r.t. the joint velocities.
+    p_OCo : (n, 3) the anchors Co on the object surface (ξ = 0), in O.
+    T_O : (n, 3, 2) orthonormal tangent bases of the surface at the anchors, in O.
+    n_O : (n, 3) outward unit surface normals at the anchors, in O.
 
+    The filter builds one per step from its own state, which is valid by construction, and
+    passes it to every model of that step; ``stack`` builds one from checked
+    ``ContactKinematics``. The models never write into the arrays.
+    """
 
-def stacked(contacts: Sequence[ContactKinematics], name: str) -> np.ndarray:
-    """(n, ...) the field ``name`` of every contact (n ≥ 1)."""
-    if isinstance(contacts, ContactSet):
-        return contacts.stacked(name)
-    return _stack([getattr(c, name) for c in contacts])
+    p_PCf: np.ndarray
+    J_PCf: np.ndarray
+    p_OCo: np.ndarray
+    T_O: np.ndarray
+    n_O: np.ndarray
 
+    @classmethod
+    def stack(cls, contacts: Sequence[ContactKinematics], num_joints: int | None = None
+              ) -> ContactArrays:
+        """The contacts' fields stacked; ``num_joints`` (m) is needed only without contacts
+        (the arrays then still have the hand's size), and checked against J_PCf if given."""
+        m = _num_joints(contacts, num_joints)
+        if not contacts:
+            return cls.empty(m)
+        return cls(*(np.array([getattr(c, name) for c in contacts], dtype=float)
+                     for name in ("p_PCf", "J_PCf", "p_OCo", "T_O", "n_O")))
 
-def _stack(arrays: list) -> np.ndarray:
-    """np.stack of equal-shaped float arrays, without np.stack's per-call overhead (a few µs
-    on the filter's small arrays); arrays of different shapes raise ValueError, as with
-    np.stack."""
-    return np.array(arrays, dtype=float)
+    @classmethod
+    def empty(cls, num_joints: int) -> ContactArrays:
+        """No contacts, on a hand of ``num_joints`` joints."""
+        return cls(np.zeros((0, 3)), np.zeros((0, 3, num_joints)), np.zeros((0, 3)),
+                   np.zeros((0, 3, 2)), np.zeros((0, 3)))
 
+    @property
+    def num_contacts(self) -> int:
+        return self.p_PCf.shape[0]
 
-def finger_points(contacts: Sequence[ContactKinematics]) -> np.ndarray:
-    """(n, 3) finger contact points p_PCf."""
-    if not contacts:
-        return np.zeros((0, 3))
-    return stacked(contacts, "p_PCf")
+    @property
+    def num_joints(self) -> int:
+        return self.J_PCf.shape[2]
 
+    @property
+    def J_stacked(self) -> np.ndarray:
+        """(3n, m) the Jacobians stacked, rows 3i..3i+2 for contact i."""
+        return self.J_PCf.reshape(3 * self.num_contacts, self.num_joints)
 
-def stacked_jacobian(contacts: Sequence[ContactKinematics], num_joints: int | None = None
-                     ) -> np.ndarray:
-    """(3n, m) the contacts' translational Jacobians stacked, rows 3i..3i+2 for contact i."""
-    m = _num_joints(contacts, num_joints)
-    if not contacts:
-        return np.zeros((0, m))
-    return stacked(contacts, "J_PCf").reshape(3 * len(contacts), m)
+    def take(self, indices) -> ContactArrays:
+        """The contacts ``indices`` (a sequence of ints), in that order."""
+        indices = np.asarray(indices, dtype=np.int64)
+        return ContactArrays(self.p_PCf[indices], self.J_PCf[indices], self.p_OCo[indices],
+                             self.T_O[indices], self.n_O[indices])
 
 
 def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -> int:
     if contacts:
-        if isinstance(contacts, ContactSet):
-            # Its stacked J exists only if every contact's J has one shape (_stack checks).
-            m = contacts.stacked("J_PCf").shape[2]
-        else:
-            m = contacts[0].num_joints
-            for i, contact in enumerate(contacts):
-                if contact.num_joints != m:
-                    raise ValueError(f"contact {i}: J_PCf has {contact.num_joints} columns, "
-                                     f"contact 0 has {m}; all contacts need the hand's m joints")
+        m = contacts[0].num_joints
+        for i, contact in enumerate(contacts):
+            if contact.num_joints != m:
+                raise ValueError(f"contact {i}: J_PCf has {contact.num_joints} columns, "
+                                 f"contact 0 has {m}; all contacts need the hand's m joints")
         if num_joints is not None and num_joints != m:
             raise ValueError(f"num_joints = {num_joints}, but J_PCf has {m} columns")
         return m
@@ -233,14 +242,14 @@ def _num_joints(contacts: Sequence[ContactKinematics], num_joints: int | None) -
         raise ValueError("no contacts: pass num_joints so that the result has the hand's size")
     return num_joints
 
-
 # ---------------------------------------------------------------------------------------------
 # Motion model (6)
 
 
 def object_twist(p_PO: np.ndarray, p_PCf: np.ndarray, J: np.ndarray, qdot: np.ndarray,
                  rotation_damping_length: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Object twist that best explains the finger motion: (Gᵀ)⁺ J q̇, eq. (6), DESIGN.md 4.
+    """Object twist that best explains the finger motion: (Gᵀ)⁺ J q̇, eq. (6)
+    (docs/design.md, 'Prediction').
 
     With sticking contacts the finger point i moves with the object,
     ``v_PCi = v_PC̄ + ω_P × (p_PCi − p_PC̄)``, about the contacts' centroid C̄ (which keeps
@@ -309,15 +318,22 @@ def predict_pose(R_PO: np.ndarray, p_PO: np.ndarray, v_P: np.ndarray, w_P: np.nd
 # Contact points on the object (9)
 
 
-def object_contact_points(R_PO: np.ndarray, p_PO: np.ndarray,
-                          contacts: Sequence[ContactKinematics]) -> np.ndarray:
+def object_contact_points(R_PO: np.ndarray, p_PO: np.ndarray, contacts: ContactArrays
+                          ) -> np.ndarray:
     """(n, 3) contact points on the object in P: ``c_o,i = p_PO + R_PO p_OCo,i``."""
-    if not contacts:
+    if not contacts.num_contacts:
         return np.zeros((0, 3))
-    return np.asarray(p_PO, dtype=float) + stacked(contacts, "p_OCo") @ np.asarray(R_PO).T
+    return np.asarray(p_PO, dtype=float) + contacts.p_OCo @ np.asarray(R_PO).T
 
 
-def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactKinematics],
+def surface_at_pose(R_PO: np.ndarray, p_PO: np.ndarray, contacts: ContactArrays
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) the outward normals n_P and (n, 3) the object contact points c_o of the
+    contacts, in P, with the object at (R_PO, p_PO)."""
+    return contacts.n_O @ R_PO.T, object_contact_points(R_PO, p_PO, contacts)
+
+
+def object_contact_points_jacobian(R_PO: np.ndarray, contacts: ContactArrays,
                                    force_dim: int = NORMAL_FORCE_DIM) -> np.ndarray:
     """(3n, dim) ∂c_o/∂δy, rows 3i..3i+2 for contact i, dim = state_dim(n, force_dim).
 
@@ -325,18 +341,18 @@ def object_contact_points_jacobian(R_PO: np.ndarray, contacts: Sequence[ContactK
     ``∂c_o,i/∂ξ_i = R T_i``; the forces do not move the points.
     """
     R_PO = np.asarray(R_PO)
-    n = len(contacts)
+    n = contacts.num_contacts
     H = np.zeros((n, 3, state_dim(n, force_dim)))
     if n == 0:
         return H.reshape(0, H.shape[2])
-    s_P = stacked(contacts, "p_OCo") @ R_PO.T  # (n, 3): R s_i
+    s_P = contacts.p_OCo @ R_PO.T  # (n, 3): R s_i
     x, y, z = s_P.T
     H[:, [0, 1, 2], [0, 1, 2]] = 1.0
     # −[R s]× in the rotation columns 3..5.
     H[:, 0, 4], H[:, 0, 5] = z, -y
     H[:, 1, 3], H[:, 1, 5] = -z, x
     H[:, 2, 3], H[:, 2, 4] = y, -x
-    tangents = R_PO @ stacked(contacts, "T_O")  # (n, 3, 2)
+    tangents = R_PO @ contacts.T_O  # (n, 3, 2)
     # Contact i's ξ columns, all contacts in one assignment: H[i, :, columns[i]] = R T_i.
     columns = (POSE_DIM + contact_block_dim(force_dim) * np.arange(n)[:, None]
                + np.arange(SURFACE_DIM))
@@ -381,7 +397,7 @@ def _pinv(J: np.ndarray, rcond: float) -> np.ndarray:
 
 
 def joint_position_model(q_hat_prev: np.ndarray, R_PO: np.ndarray, p_PO: np.ndarray,
-                         contacts: Sequence[ContactKinematics], *,
+                         contacts: ContactArrays, *,
                          force_dim: int = NORMAL_FORCE_DIM, rcond: float = JACOBIAN_RCOND
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (8): the joint positions that bring the fingers onto the estimated object points.
@@ -390,8 +406,8 @@ def joint_position_model(q_hat_prev: np.ndarray, R_PO: np.ndarray, p_PO: np.ndar
     c_f are evaluated at q̂_prev, which does not depend on y). Innovation ``ν = q_meas − ĥ_q``.
 
     Joints whose columns of J are zero (links without contact) get ``ĥ_q = q̂_prev`` and zero
-    rows of H; the caller puts the measured values into q̂_prev there (DESIGN.md 5), so their
-    innovation is zero.
+    rows of H; the caller puts the measured values into q̂_prev there (docs/design.md,
+    'Measurement'), so their innovation is zero.
 
     Parameters
     ----------
@@ -405,17 +421,19 @@ def joint_position_model(q_hat_prev: np.ndarray, R_PO: np.ndarray, p_PO: np.ndar
     h_q : (m,), H_q : (m, state_dim(n, force_dim))
     """
     q_hat_prev = np.asarray(q_hat_prev, dtype=float)
-    J = stacked_jacobian(contacts, num_joints=q_hat_prev.shape[0])
-    J_pinv = _pinv(J, rcond)
-    mismatch = (object_contact_points(R_PO, p_PO, contacts) - finger_points(contacts)).ravel()
+    if contacts.num_joints != q_hat_prev.shape[0]:
+        raise ValueError(f"q_hat_prev has {q_hat_prev.shape[0]} joints, but J_PCf has "
+                         f"{contacts.num_joints} columns")
+    J_pinv = _pinv(contacts.J_stacked, rcond)
+    mismatch = (object_contact_points(R_PO, p_PO, contacts) - contacts.p_PCf).ravel()
     H_c = object_contact_points_jacobian(R_PO, contacts, force_dim)
     return q_hat_prev + J_pinv @ mismatch, J_pinv @ H_c
 
 
 def joint_position_innovation_at_measurement(
-        R_PO: np.ndarray, p_PO: np.ndarray, contacts: Sequence[ContactKinematics], *,
-        num_joints: int | None = None, force_dim: int = NORMAL_FORCE_DIM,
-        rcond: float = JACOBIAN_RCOND) -> tuple[np.ndarray, np.ndarray]:
+        R_PO: np.ndarray, p_PO: np.ndarray, contacts: ContactArrays, *,
+        force_dim: int = NORMAL_FORCE_DIM, rcond: float = JACOBIAN_RCOND
+        ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (8) linearised at the measurement (q̂_prev := q_meas): returns the innovation.
 
     ``ν = J⁺ (c_f(q_meas) − c_o(y))``: the pseudo-measurement "joint displacement that would
@@ -427,133 +445,15 @@ def joint_position_innovation_at_measurement(
     ----------
     R_PO : (3, 3), p_PO : (3,) the estimated (predicted) object pose.
     contacts : n contacts, kinematics (p_PCf, J_PCf) evaluated at the measured q.
-    num_joints : m, needed only when there are no contacts.
 
     Returns
     -------
     innovation : (m,), H : (m, state_dim(n, force_dim))
     """
-    J = stacked_jacobian(contacts, num_joints)
-    J_pinv = _pinv(J, rcond)
-    mismatch = (finger_points(contacts) - object_contact_points(R_PO, p_PO, contacts)).ravel()
+    J_pinv = _pinv(contacts.J_stacked, rcond)
+    mismatch = (contacts.p_PCf - object_contact_points(R_PO, p_PO, contacts)).ravel()
     H_c = object_contact_points_jacobian(R_PO, contacts, force_dim)
     return J_pinv @ mismatch, J_pinv @ H_c
-
-
-# ---------------------------------------------------------------------------------------------
-# Joint torque model (12), (13)
-
-
-def torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics], forces: np.ndarray,
-                 *, num_joints: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Eqs. (12)–(13), point contact without friction: ``ĥ_τ = Σ_i J_iᵀ n_i f_i``.
-
-    ``n_i = R_PO n_O,i`` is the object's outward normal in P, so ``λ_i = f_i n_i`` is the force
-    the object exerts on the finger and ĥ_τ is the generalized force it causes on the hand
-    (the τ_ext of ``external_torque_from_actuator``).
-
-    Jacobian: ``∂/∂f_i = J_iᵀ n_i``, ``∂/∂δθ = Σ_i J_iᵀ (−[n_i]×) f_i`` (n_i ← n_i + δθ × n_i),
-    ``∂/∂δp = 0``. ``∂/∂ξ_i = 0``: the change of the normal with ξ (surface curvature, of size
-    ``J_iᵀ R T_i f_i / ρ`` on a sphere of radius ρ) is neglected, and so is ``∂J/∂y``.
-
-    Parameters
-    ----------
-    R_PO : (3, 3) estimated object rotation.
-    contacts : n contacts with J_PCf at the linearisation joint angles.
-    forces : (n,) normal forces f_i (N).
-    num_joints : m, needed only when there are no contacts.
-
-    Returns
-    -------
-    h_tau : (m,), H_tau : (m, state_dim(n, 1))
-    """
-    R_PO = np.asarray(R_PO)
-    forces = np.asarray(forces, dtype=float).reshape(-1)
-    n = len(contacts)
-    if forces.shape[0] != n:
-        raise ValueError(f"forces has {forces.shape[0]} entries, expected one per contact ({n})")
-    m = _num_joints(contacts, num_joints)
-    H = np.zeros((m, state_dim(n, NORMAL_FORCE_DIM)))
-    if n == 0:
-        return np.zeros(m), H
-    # All contacts at once (this runs at every step): J (n, 3, m), normals n_P (n, 3).
-    J = stacked(contacts, "J_PCf")
-    normals = stacked(contacts, "n_O") @ R_PO.T
-    loads = np.einsum("kim,ki->mk", J, normals)  # a_i = J_iᵀ n_i, one column per contact
-    # Σ_i J_iᵀ (−[n_i f_i]×): one product with the skew matrices stacked (3n, 3).
-    H[:, ROTATION_SLICE] = J.reshape(3 * n, m).T @ (
-        -skew_stack(normals * forces[:, None])).reshape(3 * n, 3)
-    H[:, POSE_DIM + SURFACE_DIM::contact_block_dim(NORMAL_FORCE_DIM)] = loads
-    return loads @ forces, H
-
-
-def frictional_torque_model(R_PO: np.ndarray, contacts: Sequence[ContactKinematics],
-                            forces: np.ndarray, *, num_joints: int | None = None
-                            ) -> tuple[np.ndarray, np.ndarray]:
-    """Hard-finger contacts with friction (DESIGN.md 5): ``ĥ_τ = Σ_i J_iᵀ λ_i``.
-
-    ``λ_i = R_PO (n_O,i f_n,i + T_O,i f_t,i)``: a 3-D force in the contact frame, which is
-    attached to the object's anchor and so turns with it. Its normal part is the paper's
-    f_i; the tangential part is friction, which the frictionless model (13) would read as a
-    turned normal. The caller keeps λ inside the friction cone (``project_to_cone``).
-
-    Jacobian: ``∂/∂[f_n, f_t] = J_iᵀ R [n_O, T_O]``, ``∂/∂δθ = Σ_i J_iᵀ (−[λ_i]×)``,
-    ``∂/∂δp = 0``; the frame's change with ξ is neglected as in ``torque_model``.
-
-    Parameters
-    ----------
-    forces : (n, 3) per contact [f_n, f_t1, f_t2] (N), tangential along T_O's columns.
-
-    Returns
-    -------
-    h_tau : (m,), H_tau : (m, state_dim(n, 3))
-    """
-    R_PO = np.asarray(R_PO)
-    forces = np.asarray(forces, dtype=float).reshape(-1, 3)
-    n = len(contacts)
-    if forces.shape[0] != n:
-        raise ValueError(f"forces has {forces.shape[0]} rows, expected one per contact ({n})")
-    m = _num_joints(contacts, num_joints)
-    H = np.zeros((m, state_dim(n, 3)))
-    if n == 0:
-        return np.zeros(m), H
-    J = stacked(contacts, "J_PCf")  # (n, 3, m)
-    J_T = J.reshape(3 * n, m).T  # (m, 3n): [J_1ᵀ … J_nᵀ]
-    frames_P = contact_frames_P(R_PO, contacts)  # (n, 3, 3) [n, T] in P
-    lambdas = (frames_P @ forces[:, :, None])[:, :, 0]  # (n, 3) in P
-    h = J_T @ lambdas.ravel()
-    # Σ_i J_iᵀ (−[λ_i]×): one product with the skew matrices stacked (3n, 3).
-    H[:, ROTATION_SLICE] = J_T @ (-skew_stack(lambdas)).reshape(3 * n, 3)
-    force_columns = (POSE_DIM + contact_block_dim(3) * np.arange(n)[:, None] + SURFACE_DIM
-                     + np.arange(3)).ravel()
-    H[:, force_columns] = force_torque_columns(J, frames_P)
-    return h, H
-
-
-def force_torque_columns(J_PCf: np.ndarray, frames_P: np.ndarray) -> np.ndarray:
-    """(m, n·k): the joint torque of a unit force along each of n contacts' k force directions
-    (``J_iᵀ d``), from (n, 3, m) Jacobians and (n, 3, k) directions in P (the frame's first
-    k columns: the normal, then the tangents)."""
-    n, _, m = J_PCf.shape
-    return np.einsum("kim,kil->mkl", J_PCf, frames_P).reshape(m, n * frames_P.shape[2])
-
-
-def contact_frames_P(R_PO: np.ndarray, contacts: Sequence[ContactKinematics]) -> np.ndarray:
-    """(n, 3, 3) each contact's frame [n, T] (normal, then tangents) in P."""
-    frames = np.concatenate([stacked(contacts, "n_O")[:, :, None], stacked(contacts, "T_O")],
-                            axis=2)
-    return np.asarray(R_PO) @ frames
-
-
-def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:
-    """(n, 3) [f_n, f_t] clamped to the friction cone: f_n ≥ 0, |f_t| ≤ μ f_n."""
-    forces = np.array(forces, dtype=float).reshape(-1, 3)
-    forces[:, 0] = np.maximum(forces[:, 0], 0.0)
-    tangential = np.sqrt(np.einsum("ki,ki->k", forces[:, 1:], forces[:, 1:]))
-    limit = mu * forces[:, 0]
-    scale = np.where(tangential > limit, limit / np.maximum(tangential, 1e-300), 1.0)
-    forces[:, 1:] *= scale[:, None]
-    return forces
 
 
 # ---------------------------------------------------------------------------------------------
@@ -579,29 +479,3 @@ def sphere_finger_point(p_LSc: np.ndarray, radius: float, n_L: np.ndarray) -> np
     """
     n_L = np.asarray(n_L, dtype=float)
     return np.asarray(p_LSc, dtype=float) - radius * n_L / np.linalg.norm(n_L)
-
-
-# ---------------------------------------------------------------------------------------------
-# Torque conversion (DESIGN.md 5)
-
-
-def external_torque_from_actuator(tau_act: np.ndarray, tau_g: np.ndarray, v: np.ndarray,
-                                  damping: np.ndarray, sign: float = 1.0) -> np.ndarray:
-    """(m,) joint torque caused by contacts from actuator torque, quasi-statically.
-
-    Drake's equations of motion put gravity on the right-hand side:
-    ``M v̇ + C v = τ_g + τ_act − D v + τ_ext`` with ``τ_g = CalcGravityGeneralizedForces``.
-    Quasi-static (``M v̇ + C v ≈ 0``): ``τ_ext = −(sign·τ_act + τ_g − D v)``.
-
-    ``sign`` is the source's actuator-torque convention relative to Drake's actuation (+1: the
-    reported torque is Drake's actuation; −1: reported with the opposite sign); it multiplies
-    τ_act only, since τ_g and D v come from the model. Pass zeros for τ_g or D to leave gravity
-    or damping uncompensated (a source that compensates them already).
-
-    Parameters
-    ----------
-    tau_act : (m,) actuator torque (N·m); tau_g : (m,) the model's gravity generalized forces;
-    v : (m,) joint velocities (rad/s); damping : (m,) joint damping D (N·m·s/rad).
-    """
-    return -(sign * np.asarray(tau_act, dtype=float) + np.asarray(tau_g, dtype=float)
-             - np.asarray(damping, dtype=float) * np.asarray(v, dtype=float))

@@ -19,6 +19,7 @@ from threadpoolctl import ThreadpoolController
 from drake_inhand.estimation import contact_detection as cd
 from drake_inhand.estimation import edge_alignment, ekf, measurement_kernel, motion_kernel
 from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation import torque_models as tm
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.estimation.geometry import GraspGeometry
 from drake_inhand.estimation.joint_readings import screen_readings
@@ -130,17 +131,7 @@ class FilterState:
 
 
 def surface_at_pose(state: FilterState, contacts) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) normals n_P and (n, 3) object contact points c_o of the contacts at the state's
-    pose. Slip and the position model need them at one pose: a ContactSet keeps them until
-    the pose arrays are replaced (the filter never writes into them)."""
-    cache = contacts.__dict__.get("_at_pose") if isinstance(contacts, gm.ContactSet) else None
-    if cache is not None and cache[0] is state.R_PO and cache[1] is state.p_PO:
-        return cache[2], cache[3]
-    normals = gm.stacked(contacts, "n_O") @ state.R_PO.T
-    c_o = gm.object_contact_points(state.R_PO, state.p_PO, contacts)
-    if isinstance(contacts, gm.ContactSet):
-        contacts.__dict__["_at_pose"] = (state.R_PO, state.p_PO, normals, c_o)
-    return normals, c_o
+    return gm.surface_at_pose(state.R_PO, state.p_PO, contacts)
 
 
 def _shallow_copy(value):
@@ -255,7 +246,7 @@ class InHandFilter:
         settings = self.config.torque_input
         tau_g = self.model.gravity_torques() if settings.compensate_gravity else 0.0 * v
         damping = self.model.joint_damping if settings.compensate_damping else 0.0 * v
-        return gm.external_torque_from_actuator(tau, tau_g, v, damping, settings.sign)
+        return tm.external_torque_from_actuator(tau, tau_g, v, damping, settings.sign)
 
     def gate(self, dof: int) -> float | None:
         if self.config.gate_probability <= 0:
@@ -304,11 +295,10 @@ class InHandFilter:
         # Drop and add reuse the kinematics of the update: re-anchoring moves a finger point
         # by less than a millimetre, which the contact heuristic does not notice.
         contacts = self.drop_contacts(state, t, contacts, tau_ext)
-        for contact, kin in zip(state.contacts, contacts, strict=True):
-            contact.p_PCf = kin.p_PCf
+        for contact, p_PCf in zip(state.contacts, contacts.p_PCf, strict=True):
+            contact.p_PCf = p_PCf
         state.kinematics_prev = (
-            tuple(c.link for c in state.contacts), gm.finger_points(contacts),
-            gm.stacked_jacobian(contacts, self.model.num_joints))
+            tuple(c.link for c in state.contacts), contacts.p_PCf, contacts.J_stacked)
         self.add_contacts(state, t, tau_ext, contacts)
         state.q_prev, state.v_prev, state.t_prev, state.dt_prev = q, v, t, dt
         state.steps += 1
@@ -332,19 +322,17 @@ class InHandFilter:
         """The longest step (s) that loses no samples (EXPECTED_STEP_FACTOR)."""
         return EXPECTED_STEP_FACTOR * max(self.config.period, state.dt_prev)
 
-    def kinematics(self, state: FilterState) -> list[gm.ContactKinematics]:
+    def kinematics(self, state: FilterState) -> gm.ContactArrays:
         """Finger points, Jacobians and object anchors of the contacts at the model's q."""
         if not state.contacts:
-            return []
+            return gm.ContactArrays.empty(self.model.num_joints)
         positions, jacobian = self.model.finger_points(
             [c.link for c in state.contacts], np.array([c.p_LCf for c in state.contacts]))
-        contacts = gm.ContactSet(
-            gm.ContactKinematics.trusted(positions[i], jacobian[3 * i: 3 * i + 3],
-                                         c.p_OCo, c.T_O, c.n_O)
-            for i, c in enumerate(state.contacts))
-        contacts.__dict__["_stacked"] = {"p_PCf": positions,
-                                         "J_PCf": jacobian.reshape(len(contacts), 3, -1)}
-        return contacts
+        return gm.ContactArrays(
+            positions, jacobian.reshape(len(state.contacts), 3, -1),
+            np.array([c.p_OCo for c in state.contacts], dtype=float),
+            np.array([c.T_O for c in state.contacts], dtype=float),
+            np.array([c.n_O for c in state.contacts], dtype=float))
 
     def joint_displacement(self, state: FilterState, q, v, dt: float) -> np.ndarray:
         """The joints' motion over the step (``fused_joint_displacement``)."""
@@ -390,16 +378,16 @@ class InHandFilter:
         pull the pose, then fail the gate at every step. The anchor moves to the surface
         point under the finger and ξ gets its initial uncertainty back.
         """
-        if not contacts:
+        if not contacts.num_contacts:
             return False
         slipped = False
         normals, c_o = surface_at_pose(state, contacts)
-        mismatch = gm.finger_points(contacts) - c_o
+        mismatch = contacts.p_PCf - c_o
         tangential = mismatch - np.einsum("ki,ki->k", mismatch, normals)[:, None] * normals
         far = np.einsum("ki,ki->k", tangential, tangential) > self.config.slip_distance**2
         for i in np.flatnonzero(far):
-            contact, kin = state.contacts[i], contacts[i]
-            if not self.reanchor(state, i, state.R_PO.T @ (kin.p_PCf - state.p_PO)):
+            contact = state.contacts[i]
+            if not self.reanchor(state, i, state.R_PO.T @ (contacts.p_PCf[i] - state.p_PO)):
                 continue
             start = 6 + self.block * i
             state.P = ekf.reinitialise(
@@ -412,7 +400,7 @@ class InHandFilter:
     def update(self, state: FilterState, tau_ext: np.ndarray, contacts) -> None:
         if not state.contacts:
             return
-        J = gm.stacked_jacobian(contacts)
+        J = contacts.J_stacked
         # Only joints that move a contact carry information about the state.
         rows = np.flatnonzero(np.any(J != 0.0, axis=0))
         innovation, H, R = self.measurement(state, tau_ext, contacts, J, rows)
@@ -455,9 +443,9 @@ class InHandFilter:
         gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
         edge_index, U_PG, J_omega = self.edge_inputs(state)
         return measurement_kernel.cartesian_hard_finger(
-            state.R_PO, state.p_PO, gm.stacked(contacts, "p_OCo"), gm.stacked(contacts, "n_O"),
-            gm.stacked(contacts, "T_O"), contact_forces(state), gm.finger_points(contacts),
-            np.ascontiguousarray(gm.stacked(contacts, "J_PCf")), sphere, gaps, p_PCw, tau_ext,
+            state.R_PO, state.p_PO, contacts.p_OCo, contacts.n_O,
+            contacts.T_O, contact_forces(state), contacts.p_PCf,
+            np.ascontiguousarray(contacts.J_PCf), sphere, gaps, p_PCw, tau_ext,
             rows, self.r_q, self.r_tau, config.sigma_contact_position**2,
             config.sigma_flat_contact_normal**2, self.model_error_scale,
             config.torques_inform_pose, edge_index, U_PG, J_omega, self._faces,
@@ -522,7 +510,7 @@ class InHandFilter:
         h, H_theta, J_q = edges
         if self.config.position_model == "cartesian":
             normals, _ = surface_at_pose(state, contacts)
-            J_points = gm.stacked(contacts, "J_PCf")
+            J_points = contacts.J_PCf
             J_pos = np.vstack([J_points[i] if sphere[i] else normals[i] @ J_points[i][None]
                                for i in range(len(sphere))])
         else:  # joint-space rows, one per joint of ``rows``
@@ -560,8 +548,8 @@ class InHandFilter:
     def torque_model(self, state: FilterState, contacts):
         """ĥ_τ and its Jacobian: eqs. (12)–(13), or with the friction forces too."""
         if self.force_dim == 3:
-            return gm.frictional_torque_model(state.R_PO, contacts, contact_forces(state))
-        return gm.torque_model(state.R_PO, contacts, np.array([c.force for c in state.contacts]))
+            return tm.frictional_torque_model(state.R_PO, contacts, contact_forces(state))
+        return tm.torque_model(state.R_PO, contacts, np.array([c.force for c in state.contacts]))
 
     def position_measurement(self, state: FilterState, contacts, J: np.ndarray, rows,
                              sphere: np.ndarray):
@@ -578,7 +566,7 @@ class InHandFilter:
             n = len(state.contacts)
             normals, c_o = surface_at_pose(state, contacts)
             gaps, p_PCw = self.flat_gaps(state, contacts, sphere)
-            mismatch = gm.finger_points(contacts) - c_o
+            mismatch = contacts.p_PCf - c_o
             H_points = gm.object_contact_points_jacobian(
                 state.R_PO, contacts, self.force_dim).reshape(n, 3, -1)
             J_points = J.reshape(n, 3, -1)
@@ -618,7 +606,7 @@ class InHandFilter:
             self.correct_contacts(state, blocks, contacts)
             return
         if self.force_dim == 3:
-            forces = gm.project_to_cone(contact_forces(state) + blocks[:, 2:],
+            forces = tm.project_to_cone(contact_forces(state) + blocks[:, 2:],
                                         self.config.friction_coefficient)
             for contact, normal, friction in zip(state.contacts, forces[:, 0].tolist(),
                                                  forces[:, 1:], strict=True):
@@ -626,7 +614,7 @@ class InHandFilter:
         else:
             for contact, force in zip(state.contacts, blocks[:, 2].tolist(), strict=True):
                 contact.force = max(contact.force + force, 0.0)
-        steps = (gm.stacked(contacts, "T_O") @ blocks[:, :2, None])[:, :, 0]
+        steps = (contacts.T_O @ blocks[:, :2, None])[:, :, 0]
         # The correction of ξ is the anchor's: it moves, and ξ ← 0 (dropped, the mean would
         # disagree with P). A short move stays in the chart, which saves the surface query.
         travel = np.sqrt(np.einsum("ki,ki->k", steps, steps))
@@ -640,7 +628,7 @@ class InHandFilter:
     def correct_contacts(self, state: FilterState, blocks: np.ndarray, contacts) -> None:
         """``apply_correction``'s forces and anchors, compiled (``measurement_kernel``)."""
         forces, moved, travel, in_chart = measurement_kernel.correct_contacts(
-            contact_forces(state), np.ascontiguousarray(blocks), gm.stacked(contacts, "T_O"),
+            contact_forces(state), np.ascontiguousarray(blocks), contacts.T_O,
             np.array([c.p_OCo for c in state.contacts]),
             np.array([c.chart_travel for c in state.contacts]),
             self.config.friction_coefficient, REANCHOR_DISTANCE)
@@ -708,8 +696,8 @@ class InHandFilter:
             return contacts
         forces = np.array([c.force for c in state.contacts])
         normals, c_o = surface_at_pose(state, contacts)
-        J = gm.stacked(contacts, "J_PCf")
-        gaps = cd.contact_gap(gm.finger_points(contacts), c_o, normals)
+        J = contacts.J_PCf
+        gaps = cd.contact_gap(contacts.p_PCf, c_o, normals)
         d_floor, rho_minus = self.thresholds.d_floor, self.thresholds.rho_minus
         weights = cd.contact_weight(forces, gaps, d_floor)
         # A finger that carries no load has let go, whatever the state's forces say (a squeeze
@@ -744,7 +732,7 @@ class InHandFilter:
         state.P, state.Q_c = ekf.remove(state.P, state.Q_c, indices)
         state.contacts = [state.contacts[i] for i in keep]
         state.contacts_removed += len(dropped)
-        return [contacts[i] for i in keep]
+        return contacts.take(keep)
 
     def add_contacts(self, state: FilterState, t: float, tau_ext: np.ndarray, contacts) -> None:
         skip = frozenset(c.link for c in state.contacts) | self._unfelt
@@ -758,8 +746,8 @@ class InHandFilter:
             # for the distal link's own force. So a candidate is judged on what no change of
             # the held contacts' forces explains.
             signal = cd.unexplained_torque(
-                tau_ext, gm.stacked(contacts, "J_PCf"),
-                gm.contact_frames_P(state.R_PO, contacts)[:, :, :self.force_dim])
+                tau_ext, contacts.J_PCf,
+                tm.contact_frames_P(state.R_PO, contacts)[:, :, :self.force_dim])
             if not signal.any():
                 return  # the held contacts' forces can explain every torque
         _, jacobian = self.model.finger_points([d.link for d in candidates],
