@@ -17,8 +17,9 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_inhand.model.convex_distance import ShapeTable, _support_index, convex_set
+from drake_inhand.model.convex_distance import ShapeTable, convex_set
 from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.gjk_epa import support_index
 from drake_inhand.model.model_files import MODELS_DIR
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
@@ -103,7 +104,7 @@ def test_hill_climbing_finds_the_farthest_vertex(scene):
     lo, hi = table.start[0], table.start[1]
     for _ in range(200):
         d = rng.normal(size=3)
-        i = _support_index(table.vertices, lo, hi, table.adjacency_start, table.adjacency,
+        i = support_index(table.vertices, lo, hi, table.adjacency_start, table.adjacency,
                            d[0], d[1], d[2], lo + rng.integers(hi - lo))
         assert table.vertices[i] @ d == pytest.approx((table.vertices[lo:hi] @ d).max(),
                                                       abs=1e-15)
@@ -150,7 +151,8 @@ def test_the_model_answers_as_scene_graph(name):
     """The estimator's queries, compiled and through SceneGraph, on the scenario's own
     shapes (the bottle's hull, the brush's boxes) with the hand closing on the object."""
     _, scenario = load_scenario(name)
-    compiled, reference = EstimatorModel(estimation_setup(scenario)), EstimatorModel(estimation_setup(scenario), False)
+    setup = estimation_setup(scenario)
+    compiled, reference = EstimatorModel(setup), EstimatorModel(setup, False)
     X_PO = scenario.object.X_PO.GetDeterministicValue()
     rng = np.random.default_rng(1)
     compared = 0
