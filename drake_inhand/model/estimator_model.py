@@ -3,7 +3,9 @@
 It is built from an estimation setup (the same model files as the simulator) but never
 shares the simulator's state: the hand is welded with its palm frame P at the origin of
 this model's world (so W ≡ P here), and the
-object is a free body placed at the *estimated* pose. One scratch context serves every query.
+object is a free body placed at the *estimated* pose. One scratch context serves every query
+of one model; ``with_own_scratch`` gives another user (another Drake context of the estimator)
+its own scratch over the same immutable model.
 
 Finger points and their Jacobians come from ``HandKinematics``, built from this plant. The
 link–object distances come from ``convex_distance`` when every link and object shape is one
@@ -13,6 +15,8 @@ come from a second SceneGraph that holds the object alone, at rest in its frame 
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, GeometrySet, Sphere
@@ -115,27 +119,45 @@ class EstimatorModel:
         normals = [sign * self._R_BG[g][0][:, a] for g in self._object_geometry_order
                    for a in range(3) for sign in (1.0, -1.0)] if self.object_faces_flat else []
         self.object_face_normals = np.unique(np.round(np.reshape(normals, (-1, 3)), 12), axis=0)
-        self._context = self._diagram.CreateDefaultContext()
-        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
-        scene_graph_context = scene_graph.GetMyMutableContextFromRoot(self._context)
-        # Only hand–object pairs matter; hand–hand pairs would cost time in every query.
-        hand_geometries = GeometrySet(list(self._geometry_link))
-        scene_graph.collision_filter_manager(scene_graph_context).Apply(
-            CollisionFilterDeclaration().ExcludeWithin(hand_geometries))
         self._query_port = scene_graph.get_query_output_port()
-        self._scene_graph_context = scene_graph_context
         self._link_geometries = [plant.GetCollisionGeometriesForBody(body) for body in links]
-        self._skipped = (frozenset(), None)  # links left out of distance queries, filter id
-        self._q, self._X_PO, self._plant_synced = np.zeros(len(joints)), RigidTransform(), False
-        self._R_PO, self._p_PO = np.eye(3), np.zeros(3)
-        self._body_poses = None
+        self._reset_scratch()
         self._shapes = self._shape_table(inspector) if compiled_distances else None
         self._surface = _ObjectSurface(setup)
-        # Pairs the compiled query could not answer, asked of SceneGraph instead.
-        self.distance_fallbacks = 0
         if self._shapes is not None:
             # Compiled (or loaded from numba's cache) now, not inside the first step.
             self._nearest_arrays(np.zeros(len(links), dtype=bool), 0.0)
+
+    def _reset_scratch(self) -> None:
+        """A fresh scratch: the diagram context (with its collision filters), the joint
+        angles and object pose of the queries, the poses cached for them, and the count of
+        distance fallbacks. Nothing else of the model changes after construction."""
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant_context = self._plant.GetMyMutableContextFromRoot(self._context)
+        self._scene_graph_context = self._scene_graph.GetMyMutableContextFromRoot(self._context)
+        # Only hand–object pairs matter; hand–hand pairs would cost time in every query.
+        hand_geometries = GeometrySet(list(self._geometry_link))
+        self._scene_graph.collision_filter_manager(self._scene_graph_context).Apply(
+            CollisionFilterDeclaration().ExcludeWithin(hand_geometries))
+        self._skipped = (frozenset(), None)  # links left out of distance queries, filter id
+        m = self.num_joints
+        self._q, self._X_PO, self._plant_synced = np.zeros(m), RigidTransform(), False
+        self._R_PO, self._p_PO = np.eye(3), np.zeros(3)
+        self._body_poses = None
+        self._kinematics.set_positions(np.zeros(m))
+        # Pairs the compiled query could not answer, asked of SceneGraph instead.
+        self.distance_fallbacks = 0
+
+    def with_own_scratch(self) -> EstimatorModel:
+        """A model that answers exactly as this one and shares its immutable parts (plant,
+        diagram, SceneGraph, shape tables, kinematic tables, the object's surface model), with
+        scratch of its own (``_reset_scratch``): a query on one never changes the other.
+        The estimator gives each of its Drake contexts one, at the cost of a context rather
+        than of parsing the models."""
+        clone = copy.copy(self)
+        clone._kinematics = copy.copy(self._kinematics)
+        clone._reset_scratch()
+        return clone
 
     def _shape_table(self, inspector):
         """The compiled distance query's shapes and its (object, link) pairs, or None when a

@@ -1,4 +1,5 @@
-"""InHandPoseEstimator: the paper's EKF as a Drake LeafSystem."""
+"""InHandPoseEstimator: the paper's EKF as a Drake LeafSystem, and the function that adds it
+to a user's diagram from an estimation setup."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ import time
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_inhand.estimation.inhand_filter import FilterState, InHandFilter, initial_state
 from drake_inhand.model.estimator_model import EstimatorModel
-from drake_inhand.model.setup import EstimationSetup
+from drake_inhand.model.setup import EstimationSetup, SetupError
 
 
 @dc.dataclass(frozen=True)
@@ -72,18 +73,50 @@ class EstimatorDiagnostics:
 DIAGNOSTICS = tuple(f.name for f in dc.fields(EstimatorDiagnostics) if f.name != "recent_events")
 
 
+class _Workspace:
+    """One context's scratch: a filter over a model scratch of its own, built on first use.
+
+    The scratch holds no information from one step to the next (each step sets the model's
+    joint angles and object pose before it asks anything), so a copy starts empty: Drake
+    copies a context's cache entries when it clones the context, and a clone must not share
+    the original's scratch.
+    """
+
+    def __init__(self, make_filter):
+        self._make_filter = make_filter
+        self._filter: InHandFilter | None = None
+
+    def filter(self) -> InHandFilter:
+        if self._filter is None:
+            self._filter = self._make_filter()
+        return self._filter
+
+    def __deepcopy__(self, memo) -> _Workspace:
+        return _Workspace(self._make_filter)
+
+
+def _keep_workspace(context, value) -> None:
+    """The workspace cache entry's calc: the allocated workspace is the value."""
+
+
 class InHandPoseEstimator(LeafSystem):
     """Estimates X_PO, the contacts and their forces from joint q, v and τ.
 
     The estimator owns its model (``EstimatorModel``): the hand and the object built from the
-    same scenario files as the simulator, with the hand welded at the palm and the object free
-    at the *estimated* pose. It never reads the simulator's true state or its SceneGraph: that
+    setup's model files, with the hand welded at the palm and the object free at the
+    *estimated* pose. It never reads a simulator's true state or its SceneGraph: that
     SceneGraph knows the true object pose, which is exactly what is being estimated.
 
     Each period it predicts the object's motion from the fingers' (eq. 6), corrects with the
     joint position and torque models (eqs. 7–13), and drops and adds contacts (eqs. 21–25).
     A sample that is NaN, infinite or of the wrong size is rejected and counted; the estimate
-    is kept. State: one abstract FilterState of variable size (6 + 3n).
+    is kept. State: one abstract FilterState of variable size (6 + 3n for n contacts).
+
+    Drake's system contract holds: everything that changes lives in the Context. The filter
+    and its model's scratch (a diagram context, cached poses, collision filters) are a cache
+    entry of each context, so two contexts of one estimator, or a context and its clone,
+    never share scratch. The wall time of each step goes to ``step_timer``, beside the
+    system, never into the state.
 
     .. pydrake_system::
         name: InHandPoseEstimator
@@ -103,23 +136,65 @@ class InHandPoseEstimator(LeafSystem):
         - contact_force_sigmas
         - diagnostics
         - diagnostics_vector
+
+    Ports (m: the number of measured joints, ``len(joint_names)``; L: the number of hand
+    links that can touch, ``len(link_names)``; "abstract": a Python value, not a vector):
+
+    ======================  ========  ==================================================  ========
+    port                    size      layout                                              units
+    ======================  ========  ==================================================  ========
+    q                       m         joint positions in ``joint_names`` order            rad
+    v                       m         joint velocities, same order                        rad/s
+    tau                     m         joint torques of ``sensing.torque_kind``, same      N·m
+                                      order
+    sample_time             1         stamp of the sample on q, v, tau; unconnected:      s
+                                      the context's time
+    X_PO_init               abstract  RigidTransform read by the initialization event;    m
+                                      replaces the setup's initial estimate
+    X_PO                    abstract  RigidTransform, the estimated pose of O in P        m
+    X_PO_matrix             16        X_PO as a 4x4 homogeneous matrix, row-major         m
+    pose_covariance         36        6x6 covariance of the pose error, row-major; rows   m², rad²
+                                      and columns δp (3) then δθ (3), both in P:
+                                      p_PO + δp, exp(δθ) R_PO
+    contacts                abstract  list[ContactEstimate], one per estimated contact    m, N
+    in_contact              L         1.0 where a link has a contact, else 0.0, in        1
+                                      ``link_names`` order
+    contact_forces          L         normal force of each link's contact, 0 without,     N
+                                      in ``link_names`` order
+    contact_force_sigmas    L         its 1σ, 0 without a contact, same order             N
+    diagnostics             abstract  EstimatorDiagnostics                                mixed
+    diagnostics_vector      10        EstimatorDiagnostics' numbers in ``DIAGNOSTICS``    mixed
+                                      order: time (s), nis, nis_dof, num_contacts, then
+                                      counts
+    ======================  ========  ==================================================  ========
+
+    Parameters
+    ----------
+    setup : the estimation setup (hand and object models, sensing, initial estimate,
+        EstimatorConfig); the estimator keeps a copy.
+    X_PO_init : replaces the setup's initial estimate, to the bit (the setup's passes
+        through roll-pitch-yaw).
+
+    Raises
+    ------
+    SetupError : ``setup.joint_names`` does not name the hand model's joints.
     """
 
     def __init__(self, setup: EstimationSetup, *, X_PO_init: RigidTransform | None = None):
         super().__init__()
-        model = EstimatorModel(setup)
-        config, sensing = setup.estimator, setup.sensing
-        m = model.num_joints
-        self._order = _input_order(setup.joint_names, model.joint_names)
-        self._filter = InHandFilter(model, config, sensing.sigma_q, sensing.sigma_v,
-                                    sensing.sigma_tau, sensing.torque_kind)
-        # A pose given as such is taken to the bit; the setup's passes through roll-pitch-yaw.
-        X_PO_init = setup.X_PO_init if X_PO_init is None else X_PO_init
-        P_pose_init = setup.initial_estimate.covariance()
         self._setup = copy.deepcopy(setup)
+        self._model = EstimatorModel(self._setup)
+        self._config = self._setup.estimator
+        m = self._model.num_joints
+        self._order = joint_input_order(self._setup.joint_names, self._model.joint_names)
+        # A pose given as such is taken to the bit; the setup's passes through roll-pitch-yaw.
+        X_PO_init = self._setup.X_PO_init if X_PO_init is None else X_PO_init
+        self._P_pose_init = np.array(self._setup.initial_estimate.covariance(), dtype=float)
+        # A filter built now compiles the kernels before the first step; it is not kept.
+        self._block = self._new_filter().block
         self.step_timer = StepTimer()
-        self._link_names = list(model.link_names)
-        self._link_is_felt = list(model.link_is_felt)
+        self._link_names = list(self._model.link_names)
+        self._link_is_felt = list(self._model.link_is_felt)
         self._q_port = self.DeclareVectorInputPort("q", m)
         self._v_port = self.DeclareVectorInputPort("v", m)
         self._tau_port = self.DeclareVectorInputPort("tau", m)
@@ -129,26 +204,41 @@ class InHandPoseEstimator(LeafSystem):
         self._X_PO_init_port = self.DeclareAbstractInputPort(
             "X_PO_init", AbstractValue.Make(RigidTransform()))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(
-            initial_state(X_PO_init, P_pose_init, config)))
-        self._P_pose_init = np.array(P_pose_init, dtype=float)
+            initial_state(X_PO_init, self._P_pose_init, self._config)))
+        self._workspace_entry = self.DeclareCacheEntry(
+            description="filter workspace",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(_Workspace(self._new_filter)),
+                calc=_keep_workspace),
+            prerequisites_of_calc={self.nothing_ticket()})
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._step)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._config.period, 0.0, self._step)
         self._pose_port = self.DeclareAbstractOutputPort(
             "X_PO", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose)
-        self.DeclareVectorOutputPort("X_PO_matrix", 16, self._calc_pose_matrix)
-        self.DeclareVectorOutputPort("pose_covariance", 36, self._calc_covariance)
-        self.DeclareAbstractOutputPort(
+        self._pose_matrix_port = self.DeclareVectorOutputPort(
+            "X_PO_matrix", 16, self._calc_pose_matrix)
+        self._covariance_port = self.DeclareVectorOutputPort(
+            "pose_covariance", 36, self._calc_covariance)
+        self._contacts_port = self.DeclareAbstractOutputPort(
             "contacts", lambda: AbstractValue.Make([]), self._calc_contacts)
-        self.DeclareVectorOutputPort("in_contact", len(self._link_names), self._calc_in_contact)
-        self.DeclareVectorOutputPort("contact_forces", len(self._link_names),
-                                     self._calc_contact_forces)
-        self.DeclareVectorOutputPort("contact_force_sigmas", len(self._link_names),
-                                     self._calc_contact_force_sigmas)
-        self.DeclareAbstractOutputPort(
+        links = len(self._link_names)
+        self._in_contact_port = self.DeclareVectorOutputPort(
+            "in_contact", links, self._calc_in_contact)
+        self._forces_port = self.DeclareVectorOutputPort(
+            "contact_forces", links, self._calc_contact_forces)
+        self._force_sigmas_port = self.DeclareVectorOutputPort(
+            "contact_force_sigmas", links, self._calc_contact_force_sigmas)
+        self._diagnostics_port = self.DeclareAbstractOutputPort(
             "diagnostics", lambda: AbstractValue.Make(EstimatorDiagnostics()),
             self._calc_diagnostics)
-        self.DeclareVectorOutputPort("diagnostics_vector", len(DIAGNOSTICS),
-                                     self._calc_diagnostics_vector)
+        self._diagnostics_vector_port = self.DeclareVectorOutputPort(
+            "diagnostics_vector", len(DIAGNOSTICS), self._calc_diagnostics_vector)
+
+    def _new_filter(self) -> InHandFilter:
+        """A filter over a model scratch of its own (one per context)."""
+        sensing = self._setup.sensing
+        return InHandFilter(self._model.with_own_scratch(), self._config, sensing.sigma_q,
+                            sensing.sigma_v, sensing.sigma_tau, sensing.torque_kind)
 
     @property
     def setup(self) -> EstimationSetup:
@@ -157,11 +247,18 @@ class InHandPoseEstimator(LeafSystem):
 
     @property
     def model(self) -> EstimatorModel:
-        """The estimator's own model of hand and object."""
-        return self._filter.model
+        """The estimator's model of hand and object, to describe them (links, shapes); the
+        steps query each context's own scratch of it, never this one."""
+        return self._model
+
+    @property
+    def joint_names(self) -> list[str]:
+        """The joints of the q, v and tau inputs, in their order."""
+        return list(self._setup.joint_names or self._model.joint_names)
 
     @property
     def link_names(self) -> list[str]:
+        """The hand links that can touch, in the order of the per-link outputs."""
         return list(self._link_names)
 
     @property
@@ -169,17 +266,62 @@ class InHandPoseEstimator(LeafSystem):
         """Per link: does a contact there load a joint (False for links welded to the palm)."""
         return list(self._link_is_felt)
 
-    # -- accessors in the style of Drake's GaussianStateObserver -------------------------
+    # -- ports ----------------------------------------------------------------------------
+    def get_q_input_port(self):
+        return self._q_port
+
+    def get_v_input_port(self):
+        return self._v_port
+
+    def get_tau_input_port(self):
+        return self._tau_port
+
+    def get_sample_time_input_port(self):
+        return self._sample_time_port
+
+    def get_X_PO_init_input_port(self):
+        return self._X_PO_init_port
+
     def get_estimated_pose_output_port(self):
         return self._pose_port
 
+    def get_X_PO_matrix_output_port(self):
+        return self._pose_matrix_port
+
+    def get_pose_covariance_output_port(self):
+        return self._covariance_port
+
+    def get_contacts_output_port(self):
+        return self._contacts_port
+
+    def get_in_contact_output_port(self):
+        return self._in_contact_port
+
+    def get_contact_forces_output_port(self):
+        return self._forces_port
+
+    def get_contact_force_sigmas_output_port(self):
+        return self._force_sigmas_port
+
+    def get_diagnostics_output_port(self):
+        return self._diagnostics_port
+
+    def get_diagnostics_vector_output_port(self):
+        return self._diagnostics_vector_port
+
+    def context_filter(self, context) -> InHandFilter:
+        """The filter that steps ``context``: the context's own, over its own scratch of the
+        model (for inspection, e.g. its model's ``distance_fallbacks``)."""
+        return self._workspace_entry.Eval(context).filter()
+
+    # -- state, in the style of Drake's GaussianStateObserver ----------------------------
     def filter_state(self, context) -> FilterState:
         """The whole filter state in ``context`` (the estimator's own), to read, not write."""
         return context.get_abstract_state(self._state_index).get_value()
 
     def SetStateEstimateAndCovariance(self, context, X_PO: RigidTransform, P: np.ndarray):
         """Restarts the filter at X_PO with the 6x6 pose covariance P (no contacts)."""
-        state = initial_state(X_PO, P, self._filter.config)
+        state = initial_state(X_PO, P, self._config)
         context.get_mutable_abstract_state(self._state_index).set_value(state)
 
     def GetStateEstimate(self, context) -> RigidTransform:
@@ -193,10 +335,12 @@ class InHandPoseEstimator(LeafSystem):
     def _initialize(self, context, state):
         if self._X_PO_init_port.HasValue(context):
             fresh = initial_state(self._X_PO_init_port.Eval(context), self._P_pose_init,
-                                  self._filter.config)
+                                  self._config)
             state.get_mutable_abstract_state(self._state_index).set_value(fresh)
 
     def _step(self, context, state):
+        # The context's own filter (built at its first step, outside the step's timing).
+        filter_ = self.context_filter(context)
         start = time.perf_counter()
         # Drake hands the update a deep copy of the context's state: mutate it in place.
         filter_state = state.get_mutable_abstract_state(self._state_index).get_mutable_value()
@@ -207,7 +351,7 @@ class InHandPoseEstimator(LeafSystem):
         if self._order is not None:
             q, v, tau = q[self._order], v[self._order], tau[self._order]
         steps = filter_state.steps
-        self._filter.step(filter_state, t, q, v, tau)
+        filter_.step(filter_state, t, q, v, tau)
         if filter_state.steps != steps:
             self.step_timer.record(float(t), time.perf_counter() - start)
 
@@ -247,7 +391,7 @@ class InHandPoseEstimator(LeafSystem):
 
     def _force_sigma(self, state: FilterState, i: int) -> float:
         # Contact i's block is [ξ (2), normal force, friction…] after the pose's 6.
-        index = 6 + self._filter.block * i + 2
+        index = 6 + self._block * i + 2
         return float(np.sqrt(state.P[index, index]))
 
     def _calc_contact_forces(self, context, output):
@@ -269,15 +413,17 @@ class InHandPoseEstimator(LeafSystem):
         output.SetFromVector([getattr(state, name) for name in DIAGNOSTICS])
 
 
-def _input_order(joint_names: list[str], model_joints: list[str]) -> np.ndarray | None:
+def joint_input_order(joint_names: list[str], model_joints: list[str],
+                      where: str = "setup") -> np.ndarray | None:
     """Indices that put inputs ordered as ``joint_names`` into model joint order; None when
-    the orders agree (or ``joint_names`` is empty: the model's order)."""
+    the orders agree (or ``joint_names`` is empty: the model's order). SetupError naming
+    ``where`` and the field when ``joint_names`` is not the model's joints."""
     if not joint_names or list(joint_names) == list(model_joints):
         return None
     missing = [name for name in model_joints if name not in joint_names]
     unknown = [name for name in joint_names if name not in model_joints]
     if missing or unknown:
-        raise ValueError(f"setup field 'joint_names' does not match the hand model: missing "
+        raise SetupError(f"{where}: field 'joint_names' does not match the hand model: missing "
                          f"{missing}, unknown {unknown}; the model's joints are {model_joints}")
     return np.array([joint_names.index(name) for name in model_joints])
 
