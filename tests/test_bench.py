@@ -1,18 +1,23 @@
-"""drake-inhand bench: its aggregates and tables, the README block, the determinism of its
-numbers, and the long run at a reduced size."""
+"""drake-inhand bench: its aggregates and tables, docs/results.md and the README block, the
+tables rendered again from a bench.json, the determinism of its numbers, and the long run at
+a reduced size."""
 
 import json
+import shlex
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drake_inhand.evaluation import bench, bench_cases
+from drake_inhand.evaluation import bench_report as report
 from drake_inhand.evaluation.long_run import (
     MAX_MEMORY_GROWTH,
     long_run_verdict,
     palindrome,
     run_long,
 )
+from drake_inhand.sim.scenario import scenario_names
 
 
 def fake_run(scenario, seed, case, mm, deg=2.0, finite=True, sigma_mm=1.0, sigma_deg=1.0):
@@ -77,7 +82,7 @@ def tiny_bench():
 
 
 def test_markdown_has_every_table_with_the_aggregated_numbers():
-    text = bench.format_markdown(tiny_bench())
+    text = report.format_markdown(tiny_bench())
     assert "| power_grasp | 2.0 mm, 2.0° | 2.0 mm, 2.0° | 10.0 mm, 5.0° | 8.0 mm, 4.0° | " \
            "22.0 mm, 7.0° → 3.0 mm, 4.0° |" in text
     assert "| power_grasp | 50.0 % | 5.0 (6) | 90.0 % | 0.90 | 0.80 | 0.85 |" in text
@@ -91,22 +96,96 @@ def test_markdown_has_every_table_with_the_aggregated_numbers():
 
 def test_readme_block_is_replaced_between_the_markers(tmp_path):
     readme = tmp_path / "README.md"
-    readme.write_text(f"# x\n\nbefore\n{bench.README_BEGIN}\nold table\n{bench.README_END}\n"
+    readme.write_text(f"# x\n\nbefore\n{report.README_BEGIN}\nold table\n{report.README_END}\n"
                       "after\n")
-    bench.update_readme(readme, "new table\n")
-    assert readme.read_text() == (f"# x\n\nbefore\n{bench.README_BEGIN}\nnew table\n"
-                                  f"{bench.README_END}\nafter\n")
+    report.update_readme(readme, "new table\n")
+    assert readme.read_text() == (f"# x\n\nbefore\n{report.README_BEGIN}\nnew table\n"
+                                  f"{report.README_END}\nafter\n")
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match="no bench markers"):
-        bench.update_readme(readme, "t")
+        report.update_readme(readme, "t")
 
 
-def test_the_repository_readme_has_the_bench_block():
-    from pathlib import Path
+def test_the_repository_readme_has_the_bench_block_and_the_results_their_end_marker():
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    assert text.count(report.README_BEGIN) == 1 and text.count(report.README_END) == 1
+    assert text.index(report.README_BEGIN) < text.index(report.README_END)
+    assert report.check_results(root / "docs" / "results.md").strip()  # notes kept below it
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert text.count(bench.README_BEGIN) == 1 and text.count(bench.README_END) == 1
-    assert text.index(bench.README_BEGIN) < text.index(bench.README_END)
+
+def test_results_file_takes_every_table_and_keeps_its_notes(tmp_path):
+    results = tmp_path / "results.md"
+    report.write_results(results, tiny_bench())
+    text = results.read_text()
+    assert text.startswith("# Results\n") and text.endswith(report.RESULTS_END + "\n")
+    for heading in ("## Accuracy", "## Consistency and contacts", "## Sensor faults", "## Speed"):
+        assert heading in text
+    assert "| power_grasp | 1 ms | 0.50 ms | 0.90 ms | 4 | 1.50 |" in text
+    results.write_text(text + "\n## Notes\n\nhand-written\n")
+    faster = tiny_bench()
+    faster["speed"]["power_grasp@0.001"]["step_time_ms_median"] = 0.25
+    report.write_results(results, faster)
+    text = results.read_text()
+    assert text.endswith(f"{report.RESULTS_END}\n\n## Notes\n\nhand-written\n")
+    assert "| 0.25 ms |" in text and "| 0.50 ms |" not in text
+    results.write_text("# someone's own results\n")
+    with pytest.raises(ValueError, match="not written by drake-inhand bench"):
+        report.write_results(results, faster)
+    assert results.read_text() == "# someone's own results\n"
+
+
+def test_each_results_command_runs_what_its_table_needs():
+    text = report.format_results(tiny_bench())
+    commands = [c for c in text.split("`") if c.startswith("drake-inhand bench")]
+    parsed = [bench.build_parser().parse_args(shlex.split(c)[2:]) for c in commands]
+    whole, from_json, accuracy, faults, speed = parsed
+    assert (whole.seeds, whole.fault_seeds, whole.faults, whole.periods) == (
+        "0-2", "0-1", ["spikes"], [0.001])
+    assert whole.scenarios == ["power_grasp"]
+    assert (whole.results, whole.readme) == (Path("docs/results.md"), Path("README.md"))
+    assert from_json.from_json == Path("out/bench/bench.json")
+    assert (accuracy.seeds, accuracy.faults, accuracy.periods) == ("0-2", [], [])
+    assert (faults.seeds, faults.fault_seeds, faults.faults, faults.periods) == (
+        "0-1", "0-1", ["spikes"], [])
+    assert (speed.seeds, speed.faults, speed.speed_seeds, speed.periods) == (
+        "0", [], "0", [0.001])
+    assert all(c.scenarios == ["power_grasp"] for c in (accuracy, faults, speed))
+    # A bench of the default size needs no run options.
+    config = tiny_bench()["config"] | {
+        "scenarios": scenario_names(), "clean_seeds": "0–29", "fault_seeds": "0–9",
+        "fault_cases": list(bench_cases.FAULT_CASES)[1:], "speed_periods_s": [0.05, 0.001]}
+    assert report.bench_command(config) == ("drake-inhand bench --out out/bench --results "
+                                            "docs/results.md --readme README.md")
+
+
+def test_from_json_renders_the_docs_without_running_and_the_readme_only_between_markers(
+        tmp_path, capsys):
+    data = tiny_bench()
+    source = tmp_path / "bench.json"
+    source.write_text(json.dumps(data))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\nintro\n{report.README_BEGIN}\nold\n{report.README_END}\nrest\n")
+    results = tmp_path / "results.md"
+    assert bench.main(["--from-json", str(source), "--results", str(results),
+                       "--readme", str(readme)]) == 0
+    assert capsys.readouterr().out.startswith(report.format_markdown(data))
+    assert results.read_text() == report.format_results(data)
+    assert readme.read_text() == (f"# x\nintro\n{report.README_BEGIN}\n"
+                                  f"{report.format_headline(data)}{report.README_END}\nrest\n")
+    assert "Sensor faults" not in readme.read_text()
+    with pytest.raises(ValueError, match="leave out --seeds, --out"):
+        bench.main(["--from-json", str(source), "--seeds", "0-3", "--out", str(tmp_path)])
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(data | {"config": data["config"] | {
+        "contact_model": "hydroelastic_with_fallback"}}))
+    with pytest.raises(ValueError, match="scenarios' own contact models"):
+        bench.main(["--from-json", str(other), "--readme", str(readme)])
+    other.write_text(json.dumps({"config": {}}))
+    with pytest.raises(ValueError, match=r"other.json: not a bench.json .* keys \['results'"):
+        bench.main(["--from-json", str(other)])
+    with pytest.raises(ValueError, match="no such file"):
+        bench.main(["--from-json", str(tmp_path / "missing.json")])
 
 
 def test_strip_timings_removes_only_machine_measurements():
@@ -161,7 +240,7 @@ def test_bench_rejects_fault_seeds_without_clean_runs_and_a_readme_without_marke
     with pytest.raises(ValueError, match="--fault-seeds 5: .* must be among --seeds 0-2"):
         bench.main(["--seeds", "0-2", "--fault-seeds", "5", "--quiet"])
     readme = tmp_path / "README.md"
-    readme.write_text(f"{bench.README_END}\n{bench.README_BEGIN}\n")
+    readme.write_text(f"{report.README_END}\n{report.README_BEGIN}\n")
     with pytest.raises(ValueError, match="no bench markers"):
         bench.main(["--readme", str(readme), "--quiet"])
     with pytest.raises(ValueError, match="--speed-seeds: expected"):
@@ -172,7 +251,7 @@ def test_markdown_without_faults_or_speed_runs_has_neither_table():
     runs = [fake_run("power_grasp", s, "clean", 1.0 + s) for s in range(3)]
     data = tiny_bench() | bench.summarise(runs, [])
     data["config"] = data["config"] | {"fault_cases": []}
-    text = bench.format_markdown(data)
+    text = report.format_markdown(data)
     assert "Sensor faults" not in text and "Speed" not in text
     assert "| power_grasp | 2.0 mm, 2.0° |" in text
 
@@ -215,9 +294,11 @@ def test_a_bench_with_another_contact_model_says_so_and_never_writes_the_readme(
     assert (tmp_path / "bench.md").read_text().count(
         "simulated with hydroelastic_with_fallback contact") == 3  # accuracy, faults, speed
     readme = tmp_path / "README.md"
-    readme.write_text(f"{bench.README_BEGIN}\n{bench.README_END}\n")
-    with pytest.raises(ValueError, match="--readme takes the scenarios' own contact model"):
+    readme.write_text(f"{report.README_BEGIN}\n{report.README_END}\n")
+    with pytest.raises(ValueError, match="--readme: the docs' tables are of the scenarios' own"):
         bench.main(args + ["--readme", str(readme)])
+    with pytest.raises(ValueError, match="--results: the docs' tables are of the scenarios'"):
+        bench.main(args + ["--results", str(tmp_path / "results.md")])
     with pytest.raises(ValueError, match="--long-run simulates with its scenario's"):
         bench.main(["--long-run", "10", "--contact-model", "hydroelastic_with_fallback"])
 
@@ -248,9 +329,11 @@ def test_a_bench_of_other_estimator_settings_runs_them_everywhere_and_says_so(tm
     assert (tmp_path / "bench.md").read_text().count(
         "estimator detection_torque = raw, model σ and Q at k = 5") == 3
     readme = tmp_path / "README.md"
-    readme.write_text(f"{bench.README_BEGIN}\n{bench.README_END}\n")
-    with pytest.raises(ValueError, match="--readme takes the estimator's defaults"):
+    readme.write_text(f"{report.README_BEGIN}\n{report.README_END}\n")
+    with pytest.raises(ValueError, match="--readme: the docs' tables are of the estimator's"):
         bench.main(args + ["--readme", str(readme)])
+    with pytest.raises(ValueError, match="--results and --readme take the bench's tables"):
+        bench.main(["--calibrate", "--results", "r.md", "--readme", str(readme)])
     with pytest.raises(ValueError, match="--calibrate runs every k"):
         bench.main(["--calibrate", "--k", "5"])
     with pytest.raises(ValueError, match="detection_torque"):
