@@ -18,6 +18,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drake_inhand.model import resources
@@ -172,3 +173,17 @@ def test_the_checkout_resolves_its_top_level_folders():
     assert resources.DIAGRAMS_DIR == ROOT / "diagrams"
     assert resources.SAMPLE_LOG == ROOT / "drake_inhand" / "data" / "power_grasp_sample.npz"
     assert resources.SAMPLE_LOG.is_file()
+
+
+def test_the_sample_log_is_what_its_documented_command_writes(tmp_path):
+    log = tmp_path / "power_grasp_sample.npz"
+    command = ["simulate", "power_grasp", "--duration", "0.6", "--no-estimator", "--quiet",
+               "--log", log]
+    _run([Path(sys.executable).parent / "drake-inhand", *command], cwd=tmp_path)
+    hint = ("regenerate it from the checkout with: drake-inhand "
+            + " ".join(map(str, command[:-1])) + " drake_inhand/data/power_grasp_sample.npz")
+    with np.load(log, allow_pickle=False) as fresh, \
+            np.load(resources.SAMPLE_LOG, allow_pickle=False) as shipped:
+        assert sorted(fresh.files) == sorted(shipped.files), hint
+        for key in fresh.files:
+            assert np.array_equal(fresh[key], shipped[key]), f"{key} differs; {hint}"
