@@ -24,6 +24,7 @@ from drake_inhand.sim.scenario import (
     resolve_scenario_path,
 )
 from drake_inhand.sim.simulate import run_simulation
+from drake_inhand.systems.estimator import joint_input_order
 from drake_inhand.systems.visualize import start_meshcat
 
 
@@ -84,6 +85,7 @@ def _replay(args) -> int:
     source.estimator.validate(where)
     joint_map = load_joint_map(args.joint_map) if args.joint_map else None
     joint_names = EstimatorModel(setup).joint_names
+    joint_input_order(setup.joint_names, joint_names, where)  # checks setup.joint_names
     prepared = prepare_log(log, joint_names, joint_map,
                            str(args.joint_map) if args.joint_map else "joint map")
     for warning in prepared.warnings:

@@ -9,8 +9,6 @@ missing model file is an error naming the file and the field). Units are SI; ang
 degrees only where a field's name says ``_deg``.
 """
 
-from __future__ import annotations
-
 import dataclasses as dc
 import math
 from pathlib import Path

@@ -1,0 +1,111 @@
+"""The shipped setup files (diagrams/setups/) are what their generator writes from the
+scenarios, and ``drake-inhand replay LOG --setup FILE`` runs on native, ROS 2 and LCM logs
+without a grasp script; a bad setup file is a one-line error naming the file and the field."""
+
+import re
+
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_dump_typed
+
+from drake_inhand.cli import main
+from drake_inhand.logs.open_log import open_log
+from drake_inhand.logs.writers import joint_state_messages, write_allegro_lcm_log, write_ros2_bag
+from drake_inhand.model import resources
+from drake_inhand.model.setup import load_setup
+from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
+from drake_inhand.sim.setup_files import shipped_setup_path, write_setup_files
+
+SETUP = shipped_setup_path("power_grasp")
+# The sample log's 0.6 s at the power grasp's 50 ms period: steps at 0, 0.05, … 0.6 s.
+STEPS = 13
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("setups")
+    return {path.stem: path for path in write_setup_files(folder)}
+
+
+def test_every_built_in_scenario_ships_a_setup_file(written):
+    assert sorted(written) == scenario_names()
+    assert {"fingertip_grasp", "inhand_rotation", "power_grasp"} <= set(written)
+
+
+@pytest.mark.parametrize("name", ["fingertip_grasp", "inhand_rotation", "power_grasp"])
+def test_the_shipped_setup_file_is_what_the_generator_writes(name, written):
+    shipped = shipped_setup_path(name)
+    assert shipped.read_text() == written[name].read_text(), (
+        f"{shipped} differs from its scenario: python -m drake_inhand.sim.setup_files")
+    assert shipped.read_text().startswith(f"# Estimation setup of the built-in scenario '{name}'")
+    # It loads, and it is the setup the scenario carries, its true X_PO the initial estimate.
+    _, scenario = load_scenario(name)
+    assert yaml_dump_typed(load_setup(shipped)) == yaml_dump_typed(estimation_setup(scenario))
+
+
+def replay(log, tmp_path, capsys, *options) -> tuple[str, str]:
+    """Runs the replay command with the power grasp's setup file; (stdout, TUM text)."""
+    tum = tmp_path / "estimate.tum"
+    code = main(["replay", str(log), *options, "--quiet", "--tum", str(tum)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    return out, tum.read_text()
+
+
+def test_replay_with_the_setup_of_a_scenario_estimates_as_the_scenario(tmp_path, capsys):
+    log = resources.SAMPLE_LOG
+    with_setup, tum_setup = replay(log, tmp_path, capsys, "--setup", str(SETUP))
+    with_scenario, tum_scenario = replay(log, tmp_path, capsys, "--scenario", "power_grasp")
+    assert "with setup power_grasp" in with_setup and "final error" in with_setup
+    assert tum_setup == tum_scenario
+    assert len(tum_setup.splitlines()) == 1 + STEPS  # a header, then one pose per step
+
+
+def test_replay_with_a_setup_reads_ros2_bags_and_lcm_logs(tmp_path, capsys):
+    log = open_log(resources.SAMPLE_LOG)
+    bag = write_ros2_bag(tmp_path / "grasp", joint_state_messages(
+        log.t, log.joint_names, log.q, log.v, log.tau))
+    lcm = write_allegro_lcm_log(tmp_path / "grasp.lcm", log.t, log.q, log.v, log.tau)
+    estimates = []
+    for path in (bag, lcm):
+        out, tum = replay(path, tmp_path, capsys, "--setup", str(SETUP))
+        assert "with setup power_grasp" in out and "no truth in the log" in out
+        estimates.append(np.loadtxt(tum.splitlines()))
+    # The same samples, one in ns stamps and one in µs: the same estimates.
+    assert estimates[0].shape == (STEPS, 8)
+    np.testing.assert_allclose(estimates[0], estimates[1], rtol=0, atol=1e-9)
+    # No initial estimate in either log: the setup's (the scenario's true pose) starts them.
+    np.testing.assert_allclose(estimates[0][0, 1:4], load_setup(SETUP).X_PO_init.translation(),
+                               rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("edit, field, message", [
+    (lambda text: text + "palm_frame: palm_link\n", "palm_frame", "unknown to the schema"),
+    (lambda text: text.replace("  sigma_tau:", "  sigma_torque: 0.02\n  sigma_tau:"),
+     "sensing.sigma_torque", "unknown to the schema"),
+    (lambda text: text.replace("joint_names: []", "joint_names: [joint_0.0, joint_1.0, thumb]"),
+     "joint_names", "does not match the hand model: missing ['joint_2.0'"),
+    (lambda text: text.replace("objects/bottle.sdf", "objects/no_such_bottle.sdf"),
+     "object_model", "no_such_bottle.sdf"),
+    (lambda text: text.replace("package://drake_inhand_allegro/allegro_right_hand.urdf",
+                               "/nowhere/hand.urdf"), "hand_model", "/nowhere/hand.urdf"),
+], ids=["unknown key", "unknown nested key", "bad joint names", "missing object model",
+        "missing hand model"])
+def test_a_bad_setup_file_is_a_one_line_error_naming_file_and_field(tmp_path, capsys, edit,
+                                                                     field, message):
+    bad = tmp_path / "bad_setup.yaml"
+    text = SETUP.read_text()
+    assert edit(text) != text
+    bad.write_text(edit(text))
+    code = main(["replay", str(resources.SAMPLE_LOG), "--setup", str(bad), "--quiet"])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1, err
+    assert re.match(rf"drake-inhand replay: error: {re.escape(str(bad))}: field '{field}'", err)
+    assert message in err
+
+
+def test_a_missing_setup_file_is_named(tmp_path, capsys):
+    missing = tmp_path / "no_setup.yaml"
+    assert main(["replay", str(resources.SAMPLE_LOG), "--setup", str(missing)]) == 2
+    assert f"{missing}: setup file not found" in capsys.readouterr().err
