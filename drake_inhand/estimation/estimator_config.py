@@ -12,12 +12,11 @@ CONTACT_FORCE_MODELS = ("normal", "hard_finger")
 POSITION_MODELS = ("cartesian", "at_measurement")
 
 # The model error σ's (R) and process noise densities (Q) below are first estimates of the
-# physical errors times this factor (Q times its square), from the calibration
-# `drake-inhand bench --calibrate` on seeds the results do not use: the smallest factor at
-# which the truth lies inside the 3σ bands at ≥ 97 % of the steps in every scenario
-# (README, "Calibration of Q and R"). The first estimates were over-confident. With the
-# level-edge rows (edge_alignment) and the in-hand rotation's sliding anchors the rule
-# gives 3: the in-hand rotation at 97.4 %, the fingertip grasp at 98.1 %.
+# physical errors times this factor (Q times its square). It is chosen by the calibration,
+# `drake-inhand bench --calibrate`, on seeds that the reported results do not use: the
+# smallest factor at which the truth lies inside the 3σ bands at ≥ 97 % of the steps in
+# every scenario (the first estimates alone were over-confident). Its table and how the
+# rule was applied: docs/results.md, "Calibration of Q and R".
 CALIBRATED_K = 3.0
 
 
@@ -61,8 +60,9 @@ class EstimatorConfig:
     model_error_period: float = 0.05
     # Joint position model error (rad), added in quadrature to the sensor's σ_q.
     sigma_q_model: float = 0.004 * CALIBRATED_K
-    # Torque model error (N·m), added in quadrature to the sensor's σ_τ (the frictionless
-    # contact model explains only part of the torque in a power grasp, DESIGN.md 5).
+    # Torque model error (N·m), added in quadrature to the sensor's σ_τ (a point-contact
+    # model explains only part of the torque in a power grasp: docs/design.md, 'Torque model
+    # (12)–(13) and hard-finger contacts').
     sigma_tau_model: float = 1.0 * CALIBRATED_K
     # Contact force model: "normal" (the paper's frictionless point contact, eq. 13) or
     # "hard_finger" (a 3-D force per contact, kept inside the friction cone).

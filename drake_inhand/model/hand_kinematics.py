@@ -1,11 +1,12 @@
 """The hand's forward kinematics, compiled: link poses, finger points and their Jacobians.
 
 Built once from the estimator's MultibodyPlant: the fixed frames and axes of the joints
-between the palm and each link. Through pydrake, each contact point cost a pose and a
-Jacobian call (about 6 µs, 75 µs a step with 12 contacts, and as much again for the
-prediction and detection); here one compiled pass per configuration gives every body's pose,
-and each point's Jacobian is a_k × (p − o_k) over the joints k that move its link. Tests hold
-both to the plant's own (``EvalBodyPoseInWorld``, ``CalcJacobianTranslationalVelocity``).
+between the palm and each link. Why compiled: through pydrake each contact point costs a
+pose and a Jacobian call, and the filter asks for every contact at every step
+(docs/performance.md, "What each speed-up took"). One compiled pass per configuration gives
+every body's pose, and each point's Jacobian is a_k × (p − o_k) over the joints k that move
+its link. Tests hold both to the plant's own (``EvalBodyPoseInWorld``,
+``CalcJacobianTranslationalVelocity``).
 
 Frames: the plant's world is the palm frame P (``EstimatorModel``); B a body, F and M a joint's
 frames on its parent and child. All SI.

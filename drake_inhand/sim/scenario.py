@@ -33,7 +33,8 @@ CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
-    # SAP is the only discrete solver that honours the joints' PD controllers (DESIGN.md 9).
+    # SAP is the only discrete solver that honours the joints' PD controllers (docs/design.md,
+    # 'Drake facts this relies on').
     return MultibodyPlantConfig(
         time_step=0.001, discrete_contact_approximation="sap", contact_model="point"
     )

@@ -74,7 +74,7 @@ NO_DRAWS = FaultDraws(drop=1.0, spike=1.0, spike_joint=0, spike_sign=1.0)
 def fault_draws(faults: SensorFaults, seed: int, sample_index: int, num_joints: int
                 ) -> FaultDraws:
     """Draws for sample ``sample_index``, independent of the noise draws (another stream);
-    none (and no cost, ~20 µs a sample) when no fault is random."""
+    none, without building a generator for the sample, when no fault is random."""
     if faults.drop_probability == 0.0 and faults.spike_probability == 0.0:
         return NO_DRAWS
     rng = np.random.default_rng(np.random.SeedSequence((seed, sample_index, 1)))

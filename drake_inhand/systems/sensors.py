@@ -1,12 +1,12 @@
 """Joint sensor model: sampling rate, Gaussian noise, bias and quantisation.
 
-The simulated diagram (DESIGN.md section 2) passes the plant's true joint positions, velocities
-and torques through a :class:`JointSensorModel` before the estimator sees them, so that the
-estimator is tested against measurements that look like a real hand's.
+The simulated diagram (docs/design.md, 'The simulated diagram') passes the plant's true joint
+positions, velocities and torques through a :class:`JointSensorModel` before the estimator
+sees them, so that the estimator is tested against measurements that look like a real hand's.
 
 Which torque the sensor reports is the diagram builder's choice; the sensor only labels it
 (:attr:`JointSensorConfig.torque_kind`) so that the estimator's torque source knows whether to
-convert actuator torque to external torque (DESIGN.md section 5).
+convert actuator torque to external torque (docs/design.md, 'Actuator and external torque').
 
 The maths is plain numpy (:func:`corrupt`, :func:`standard_normal_draws`,
 :func:`per_joint_vector`); the LeafSystem only unpacks the context and calls it.

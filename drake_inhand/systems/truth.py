@@ -17,9 +17,10 @@ def contact_links(contact_results: ContactResults, object_body_index, link_indic
     """(L,) bool: which of the hand links ``link_indices`` push on the object.
 
     A link counts when a point pair or a hydroelastic contact surface between it and the
-    object carries more than ``min_force`` newtons (DESIGN.md 8: link in contact = non-zero
-    contact force). ``geometry_bodies`` maps the collision geometries of the object and the
-    links to their bodies' indices: a contact surface names geometries, not bodies.
+    object carries more than ``min_force`` newtons (docs/design.md, 'How runs are scored':
+    a link is in contact when its contact force is not zero). ``geometry_bodies`` maps the
+    collision geometries of the object and the links to their bodies' indices: a contact
+    surface names geometries, not bodies.
     """
     touching = np.zeros(len(link_indices), dtype=bool)
     position = {index: i for i, index in enumerate(link_indices)}
