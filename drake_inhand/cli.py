@@ -214,7 +214,7 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.set_defaults(run=_evaluate)
     bench = commands.add_parser(
         "bench", help="accuracy, consistency, contacts, speed and sensor faults over seeds; "
-        "writes bench.json and the README's tables", add_help=False)
+        "writes bench.json, docs/results.md and the README's table", add_help=False)
     bench.set_defaults(run=_bench)
     return parser
 
