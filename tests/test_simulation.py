@@ -1,7 +1,8 @@
 """Tests of the simulated diagram and the ``simulate`` command: every scenario runs, the log
 pairs each measurement with the plant state of its instant, runs are reproducible, the log
 survives the command line, bad inputs are refused, the torque kinds obey the quasi-static
-relation of DESIGN.md section 5, and the in-hand rotation keeps its four contacts as it turns."""
+relation of docs/design.md, "Actuator and external torque", and the in-hand rotation keeps
+its four contacts as it turns."""
 
 import copy
 import json
@@ -12,10 +13,10 @@ from pydrake.systems.analysis import Simulator
 
 from drake_inhand import cli
 from drake_inhand.logs.native import load_native_log
+from drake_inhand.model.directives import HAND, hand_joints
 from drake_inhand.model.model_files import ALLEGRO_JOINT_NAMES, DEFAULT_DAMPING
 from drake_inhand.sim.scenario import DIAGRAMS_DIR, load_scenario, scenario_names
 from drake_inhand.sim.simulate import run_simulation
-from drake_inhand.model.directives import HAND, hand_joints
 from drake_inhand.sim.simulation import build_simulation
 from drake_inhand.systems.sensors import standard_normal_draws
 
@@ -265,7 +266,7 @@ def test_unknown_yaml_key_exits_2_and_names_the_key(tmp_path, capsys, line_befor
     assert f"field '{field}'" in error
 
 
-# --- Torque kinds: tau_ext = -(tau_act + tau_g - D v), DESIGN.md section 5 ----------------
+# --- Torque kinds: tau_ext = -(tau_act + tau_g - D v), docs/design.md --------
 
 
 class HandDynamics:
@@ -372,7 +373,8 @@ def test_a_hydroelastic_simulator_makes_contact_surfaces_and_the_truth_counts_th
 
 def test_the_in_hand_rotation_keeps_the_same_four_links_in_contact_while_it_turns():
     """The paper's Exp. 3 turns the brush with "the same finger links" in contact at all
-    times; so does the scenario (README, "The paper's protocol for the in-hand rotation"):
+    times; so does the scenario (docs/results.md, "The paper's protocol for the in-hand
+    rotation"):
     from the manipulation's start, the index, middle and ring tips and the thumb's distal
     link touch the brush, and it turns back and forth by tens of degrees."""
     from drake_inhand.estimation.metrics import true_motion
