@@ -29,7 +29,8 @@ def record(name: str) -> dict[str, np.ndarray]:
     """The trace of scenario ``name`` at seed 0, as flat arrays keyed by quantity."""
     from pydrake.math import RigidTransform
 
-    from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
+    from drake_inhand.estimation.filter_state import initial_state
+    from drake_inhand.estimation.filter_step import InHandFilter
     from drake_inhand.model.estimator_model import EstimatorModel
     from drake_inhand.sim.scenario import load_scenario
     from drake_inhand.sim.simulate import run_simulation

@@ -1,12 +1,17 @@
 """The level-edge rows of a box link on a flat face: the maths against central differences,
 which axes and faces give rows, and the filter's use of them."""
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_inhand.estimation import edge_alignment as ea
-from drake_inhand.estimation.inhand_filter import Contact, InHandFilter, initial_state
+from drake_inhand.estimation import ekf
+from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation.filter_state import Contact, initial_state
+from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.estimation.se3 import exp_so3
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
@@ -95,10 +100,6 @@ def thumb_on_the_handle(scenario, model, roll_deg, **config):
     """A filter whose one contact is the thumb's distal link with its long axis z_L lying
     across the handle's bottom face (outward −z_O), the object turned by ``roll_deg`` about
     the handle's axis x_O from level."""
-    import dataclasses as dc
-
-    from drake_inhand.estimation import grasp_models as gm
-
     settings = dc.replace(scenario.estimator, **config)
     filter_ = InHandFilter(model, settings, 0.002, 0.02, 0.02, "actuator")
     link = model.link_names.index("link_15.0")
@@ -116,51 +117,51 @@ def thumb_on_the_handle(scenario, model, roll_deg, **config):
     state.contacts.append(Contact(link=link, p_OCo=np.array([-0.05, 0.0, -0.011]),
                                   n_O=face, T_O=gm.tangent_basis(face), p_LCf=np.zeros(3),
                                   force=1.0))
-    from drake_inhand.estimation import ekf
     state.P, state.Q_c = ekf.augment(state.P, state.Q_c, 1e-6 * np.eye(filter_.block),
                                      np.eye(filter_.block))
     return filter_, state, q
 
 
-def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_model):
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+def test_the_thumb_across_the_handle_measures_the_roll_about_the_handle(brush_model, backend):
     scenario, model = brush_model
     # The row's error fixed, 0.6°, well under the prior's 1.8°: the test of the update
     # does not hang on the calibration's factor.
     filter_, state, q = thumb_on_the_handle(scenario, model, roll_deg=3.0,
-                                            sigma_edge_alignment=0.01)
+                                            sigma_edge_alignment=0.01,
+                                            compiled_update=backend == "compiled")
+    assert filter_.backend.name == backend
     contacts = filter_.kinematics(state)
     J = contacts.J_stacked
-    h, H_theta, _ = filter_.edge_rows(state, J)
+    measurement = filter_.measurement_model
+    h, H_theta, _ = measurement.edge_rows(state, contacts)
     # One row; its value the roll (sin 3° · cos 0), its Jacobian about the handle's axis.
     assert h == pytest.approx([np.sin(np.radians(3.0))], abs=2e-3)
     x_O = state.R_PO[:, 0]
     assert abs(H_theta[0] @ x_O) > 0.9 * np.linalg.norm(H_theta[0])
     rows = np.flatnonzero(np.any(J != 0.0, axis=0))
     tau = np.zeros(model.num_joints)
-    nu, H, R = filter_.measurement(state, tau, contacts, J, rows)
-    base = filter_.contact_measurement(state, tau, contacts, J, rows,
-                                       np.array([False]))
+    nu, H, R = filter_.measurement(state, tau, contacts, rows)
+    base = measurement.contact_rows(state, tau, contacts, rows, np.array([False]))
     assert len(nu) == len(base[0]) + 1 and nu[-1] == pytest.approx(-h[0])
     np.testing.assert_allclose(R, R.T)
     assert np.all(np.linalg.eigvalsh(R) > 0)
     # The update turns the object back towards level about x_O.
     filter_.update(state, tau, contacts)
-    again = filter_.edge_rows(state, J)[0]
+    again = measurement.edge_rows(state, contacts)[0]
     assert abs(again[0]) < 0.5 * abs(h[0])
 
 
 def test_no_rows_when_turned_off_or_beside_another_contact_of_the_finger(brush_model):
     scenario, model = brush_model
     filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0, edge_alignment=False)
-    J = filter_.kinematics(state).J_stacked
-    assert filter_.edge_rows(state, J) is None
+    assert filter_.measurement_model.edge_rows(state, filter_.kinematics(state)) is None
     filter_, state, _ = thumb_on_the_handle(scenario, model, 3.0)
     tip = state.contacts[0]
     state.contacts.append(Contact(link=model.link_names.index("link_15.0_tip"),
                                   p_OCo=tip.p_OCo.copy(), n_O=tip.n_O.copy(),
                                   T_O=tip.T_O.copy(), p_LCf=np.zeros(3), force=1.0))
-    J = filter_.kinematics(state).J_stacked
-    assert filter_.edge_rows(state, J) is None
+    assert filter_.measurement_model.edge_rows(state, filter_.kinematics(state)) is None
 
 
 def test_the_simulator_holds_the_thumbs_edge_level_on_the_handle():

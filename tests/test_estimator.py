@@ -8,11 +8,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from drake_inhand.estimation import contact_detection as cd
-from drake_inhand.estimation.inhand_filter import (
-    InHandFilter,
-    fused_joint_displacement,
-    initial_state,
-)
+from drake_inhand.estimation import ekf
+from drake_inhand.estimation import grasp_models as gm
+from drake_inhand.estimation.contact_management import REANCHOR_DISTANCE
+from drake_inhand.estimation.filter_state import Contact, initial_state
+from drake_inhand.estimation.filter_step import InHandFilter
+from drake_inhand.estimation.geometry import LinkObjectDistance
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import Waypoint, estimation_setup, load_scenario
 from drake_inhand.sim.simulate import run_simulation
@@ -92,8 +93,8 @@ def test_a_sample_of_the_wrong_size_is_rejected(power_grasp, power_grasp_run):
 def test_a_repeated_stamp_is_skipped_and_an_earlier_one_rejected(power_grasp, power_grasp_run):
     _, scenario = power_grasp
     log = power_grasp_run.log
-    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), scenario.estimator, 0.002, 0.02, 0.02,
-                           "actuator")
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), scenario.estimator,
+                           0.002, 0.02, 0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           scenario.estimator)
     filter_.step(state, 0.010, log.q[0], log.v[0], np.full(16, np.nan))
@@ -158,22 +159,23 @@ def test_replaying_the_log_reproduces_the_estimates_in_the_loop(power_grasp, pow
     np.testing.assert_allclose(np.array(replayed), run.estimate.X_PO, atol=1e-9, rtol=0)
 
 
-def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_run):
-    """The default step runs its update compiled; the numpy reference gives the same
-    estimates, contacts and forces along the whole grasp. Not to rounding: where a flat link
-    lies on a face, the signed-distance query's witness point on it is not unique, and a
-    rounding difference in the pose can move it by millimetres (it sets only the lever arm
-    of that contact's gap; test_measurement_kernel holds the two models equal to 1e-12)."""
+BACKENDS = ["numpy", "compiled"]
+
+
+@pytest.fixture(scope="module")
+def backend_traces(power_grasp, power_grasp_run):
+    """Per backend: the filter's pose, contact links and forces every 50 ms along the grasp's
+    log, and its final state."""
     _, scenario = power_grasp
     log = power_grasp_run.log
-    states = []
-    for compiled in (True, False):
+    traces = {}
+    for backend in BACKENDS:
         config = copy.deepcopy(scenario.estimator)
-        config.compiled_update = compiled
-        filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, scenario.sensor.sigma_q,
-                               scenario.sensor.sigma_v, scenario.sensor.sigma_tau,
-                               log.torque_kind)
-        assert filter_.compiled == compiled
+        config.compiled_update = backend == "compiled"
+        filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config,
+                               scenario.sensor.sigma_q, scenario.sensor.sigma_v,
+                               scenario.sensor.sigma_tau, log.torque_kind)
+        assert filter_.backend.name == backend
         state = initial_state(RigidTransform(log.X_PO_init),
                               initial_pose_covariance(scenario), config)
         trace = []
@@ -181,9 +183,31 @@ def test_the_compiled_update_gives_the_numpy_estimates(power_grasp, power_grasp_
             filter_.step(state, log.t[k], log.q[k], log.v[k], log.tau[k])
             trace.append((state.X_PO.GetAsMatrix4(), [c.link for c in state.contacts],
                           [c.force for c in state.contacts]))
-        states.append((trace, state))
-    (compiled, final), (reference, final_reference) = states
-    assert final.contacts_added >= 5
+        traces[backend] = trace, state
+    return traces
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_each_backend_tracks_the_logged_grasp(power_grasp_run, backend_traces, backend):
+    """Contacts found, non-negative forces, and the final pose much nearer the truth than
+    the initial guess."""
+    log = power_grasp_run.log
+    trace, state = backend_traces[backend]
+    assert state.contacts_added >= 5 and state.num_contacts >= 5
+    assert all(force >= 0.0 for _, _, forces in trace for force in forces)
+    k = 50 * (len(trace) - 1)  # the last step's sample
+    error = np.linalg.norm(state.p_PO - log.X_PO_true[k][:3, 3])
+    assert error < 0.5 * np.linalg.norm(log.X_PO_init[:3, 3] - log.X_PO_true[k][:3, 3])
+
+
+def test_the_compiled_update_gives_the_numpy_estimates(backend_traces):
+    """The default step runs its update compiled; the numpy reference gives the same
+    estimates, contacts and forces along the whole grasp. Not to rounding: where a flat link
+    lies on a face, the signed-distance query's witness point on it is not unique, and a
+    rounding difference in the pose can move it by millimetres (it sets only the lever arm
+    of that contact's gap; test_measurement_kernel holds the two models equal to 1e-12)."""
+    compiled, final = backend_traces["compiled"]
+    reference, final_reference = backend_traces["numpy"]
     for (X, links, forces), (X_ref, links_ref, forces_ref) in zip(compiled, reference,
                                                                   strict=True):
         assert links == links_ref
@@ -203,8 +227,9 @@ def test_the_papers_model_variants_track_the_logged_grasp(power_grasp, power_gra
     config = copy.deepcopy(scenario.estimator)
     for field, value in variant.items():
         setattr(config, field, value)
-    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, scenario.sensor.sigma_q,
-                           scenario.sensor.sigma_v, scenario.sensor.sigma_tau, log.torque_kind)
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config,
+                           scenario.sensor.sigma_q, scenario.sensor.sigma_v,
+                           scenario.sensor.sigma_tau, log.torque_kind)
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
     for k in range(0, len(log.t), 50):
@@ -251,7 +276,8 @@ def filter_over_log(scenario, log, config=None, q=None, period=0.05, until=None,
     before)`` runs after each step with the number of contacts before it."""
     config = copy.deepcopy(scenario.estimator if config is None else config)
     config.period = period
-    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, sigma_v, 0.02, "actuator")
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, sigma_v,
+                           0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
     q = log.q if q is None else q
@@ -268,8 +294,6 @@ def test_new_contacts_enter_the_covariance_correlated_with_the_pose(power_grasp,
                                                                     power_grasp_run):
     """A new anchor is the finger seen through the estimated pose: ξ = G δpose, so its rows
     of P are G P_pose (grasp_models.anchor_sensitivity), for every contact as it is added."""
-    from drake_inhand.estimation import grasp_models as gm
-
     _, scenario = power_grasp
     checked = []
 
@@ -319,10 +343,6 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     """A sphere resting on the brush handle's edge touches it along the direction from the
     edge to its centre. Re-anchoring queries from off the surface, so the normal stays that
     direction; a query on the edge itself gets either face's normal, which flipped each step."""
-    from drake_inhand.estimation import ekf
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import Contact
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
@@ -340,28 +360,29 @@ def test_a_fingertip_on_an_edge_keeps_its_normal_when_re_anchored():
     for k in range(10):
         # The updates move the anchor a little, here just inside, nearer one face or the other.
         inward = [0.0002, 0.0001] if k % 2 else [0.0001, 0.0002]
-        assert filter_.reanchor(state, 0, contact.p_OCo + [0.001 * (-1) ** k, *inward])
+        moved = contact.p_OCo + [0.001 * (-1) ** k, *inward]
+        assert filter_.contact_manager.reanchor(state, 0, moved)
         assert np.degrees(np.arccos(contact.n_O @ n_O)) < 1.0
         np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
     # On a face, the anchor is the projection and the normal the face's.
     contact.p_OCo, contact.n_O = np.array([-0.05, 0.0, 0.0115]), np.array([0.0, 0.0, 1.0])
-    assert filter_.reanchor(state, 0, contact.p_OCo)
+    assert filter_.contact_manager.reanchor(state, 0, contact.p_OCo)
     np.testing.assert_allclose(contact.n_O, [0.0, 0.0, 1.0], atol=1e-9)
     np.testing.assert_allclose(contact.p_OCo, [-0.05, 0.0, 0.011], atol=1e-9)
 
 
-def test_every_correction_of_a_contact_position_moves_its_anchor():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_correction_of_a_contact_position_moves_its_anchor(backend):
     """The update's correction of ξ is absorbed into the anchor, ξ ← 0. Corrections shorter
     than REANCHOR_DISTANCE once were dropped, to save the surface query: at a 1 ms period
     that was nearly all of them, while P took them as made. They move the anchor within its
     chart, and the surface is queried once the moves add up."""
-    from drake_inhand.estimation import ekf
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import REANCHOR_DISTANCE, Contact
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
-    filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
+    config = copy.deepcopy(scenario.estimator)
+    config.compiled_update = backend == "compiled"
+    filter_ = InHandFilter(model, config, 0.002, 0.02, 0.02, "actuator")
+    assert filter_.backend.name == backend
     state = initial_state(RigidTransform(), np.eye(6) * 1e-4, scenario.estimator)
     model.set_configuration(np.zeros(model.num_joints), state.X_PO)
     tip = min(model.link_spheres)
@@ -389,10 +410,6 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     re-anchoring outward turned a little further (in 0.7 s from the face's to the side's, and
     the link's gap row then pushed the estimate across the handle). A flat link's normal is
     its signed-distance pair's, as its gap row's: here the face's, at every re-anchoring."""
-    from drake_inhand.estimation import ekf
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import Contact
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
@@ -422,10 +439,11 @@ def test_a_flat_link_across_an_edge_keeps_the_faces_normal_when_re_anchored():
     for k in range(10):
         if k:
             # The normal the update's gap row found; before any update, a query of its own.
-            filter_.flat_gaps(state, filter_.kinematics(state), np.array([False]))
+            filter_.measurement_model.flat_gaps(state, filter_.kinematics(state),
+                                                np.array([False]))
             assert contact.n_O_pair is not None
         # Each correction carries the anchor 1 mm outward, over the edge.
-        assert filter_.reanchor(state, 0, contact.p_OCo + [0.0, 0.001, 0.0])
+        assert filter_.contact_manager.reanchor(state, 0, contact.p_OCo + [0.0, 0.001, 0.0])
         assert np.degrees(np.arccos(contact.n_O @ face)) < 1.0
         np.testing.assert_allclose(contact.p_OCo[1:], edge[1:], atol=1e-9)
 
@@ -438,10 +456,6 @@ def test_a_held_links_lagging_force_does_not_add_the_other_links_of_its_finger()
     estimate pulled 15-23 mm across the handle). Detection judges a candidate on what the
     held contacts cannot explain, so the tip is not added while the index fingertip, pressing
     on joints of its own, is, with its own force."""
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import Contact
-    from drake_inhand.estimation.geometry import LinkObjectDistance
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
@@ -492,10 +506,6 @@ def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_c
     turns the chart (here from the handle's edge onto its face: the normal turns by 45°),
     their values and their rows of P go into the new chart: in O the same vectors and
     covariances, projected onto the new tangent plane."""
-    from drake_inhand.estimation import ekf
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import Contact
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
     filter_ = InHandFilter(model, scenario.estimator, 0.002, 0.02, 0.02, "actuator")
@@ -511,7 +521,7 @@ def test_re_anchoring_carries_the_surface_and_friction_covariance_into_the_new_c
     A = np.random.default_rng(0).normal(size=(11, 11))
     state.P = 1e-4 * A @ A.T  # correlated, anisotropic: a chart left unturned shows
     T_old, P_old, friction_O = contact.T_O, state.P.copy(), contact.T_O @ contact.friction
-    assert filter_.reanchor(state, 0, np.array([-0.05, -0.005, -0.011]))
+    assert filter_.contact_manager.reanchor(state, 0, np.array([-0.05, -0.005, -0.011]))
     np.testing.assert_allclose(contact.n_O, [0.0, 0.0, -1.0], atol=1e-9)
     T_new = contact.T_O
     plane = T_new @ T_new.T
@@ -529,9 +539,6 @@ def test_a_loaded_contact_whose_finger_left_the_object_is_removed():
     """Eq. (25) keeps a contact whose force outweighs its gap: 3 N at 8 mm is w = 34 > ρ₋.
     A link that far from the estimated object could not be detected as a new contact, so it
     is dropped (a distal link added at a wrong pose kept pulling the brush for seconds)."""
-    from drake_inhand.estimation import grasp_models as gm
-    from drake_inhand.estimation.inhand_filter import Contact
-
     _, scenario = load_scenario("inhand_rotation")
     model = EstimatorModel(estimation_setup(scenario))
     config = scenario.estimator
@@ -570,7 +577,8 @@ def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_
     _, scenario = power_grasp
     log = power_grasp_run.log
     config = scenario.estimator
-    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, 0.02, 0.02, "actuator")
+    filter_ = InHandFilter(EstimatorModel(estimation_setup(scenario)), config, 0.002, 0.02,
+                           0.02, "actuator")
     state = initial_state(RigidTransform(log.X_PO_init), initial_pose_covariance(scenario),
                           config)
     for t in (0.0, 0.05, 0.2):  # 150 ms lost while the hand is still open
@@ -582,15 +590,3 @@ def test_samples_lost_while_nothing_touches_get_the_contact_process_noise(power_
     contact = np.diag([config.q_translation] * 3 + [config.q_rotation] * 3)
     np.testing.assert_allclose(state.P - initial_pose_covariance(scenario),
                                free * 0.05 + contact * 0.15, rtol=1e-9)
-
-
-def test_the_joints_motion_weighs_the_position_difference_and_the_velocities_by_their_noise():
-    q_a, q_b = np.array([0.0, 1.0]), np.array([0.1, 1.2])
-    v_a, v_b = np.array([1.0, 0.0]), np.array([3.0, 2.0])
-    dq, trapezoid = q_b - q_a, 0.5 * (v_a + v_b) * 0.05  # [0.1, 0.2] and [0.1, 0.05]
-    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.0, 0.02), dq)
-    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.0),
-                               trapezoid)
-    # Variances 2σ_q² = 8e-6 and (σ_v Δt)² = 1e-6: the trapezoid gets 8/9 of the weight.
-    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.02),
-                               (dq + 8.0 * trapezoid) / 9.0)

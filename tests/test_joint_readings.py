@@ -1,9 +1,10 @@
 """The screen of joint position readings: a reading that stops while its velocity moves is
-replaced by the velocity's integral; healthy noisy readings are left alone."""
+replaced by the velocity's integral; healthy noisy readings are left alone. The joints'
+motion over a step weighs the readings and the velocities by their noise."""
 
 import numpy as np
 
-from drake_inhand.estimation.joint_readings import screen_readings
+from drake_inhand.estimation.joint_readings import fused_joint_displacement, screen_readings
 
 THRESHOLD, TAU = 0.1, 0.5
 
@@ -60,3 +61,15 @@ def test_a_long_step_is_not_judged_and_restarts_the_dead_reckoning():
     assert not suspect[0] and used[0] == q[0] == q_dr[0]
     # The same step judged (were it short enough) would flag the joint.
     assert screen_readings(q, v, v_prev, 0.25, *args[:-1], 1.0)[2][0]
+
+
+def test_the_joints_motion_weighs_the_position_difference_and_the_velocities_by_their_noise():
+    q_a, q_b = np.array([0.0, 1.0]), np.array([0.1, 1.2])
+    v_a, v_b = np.array([1.0, 0.0]), np.array([3.0, 2.0])
+    dq, trapezoid = q_b - q_a, 0.5 * (v_a + v_b) * 0.05  # [0.1, 0.2] and [0.1, 0.05]
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.0, 0.02), dq)
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.0),
+                               trapezoid)
+    # Variances 2σ_q² = 8e-6 and (σ_v Δt)² = 1e-6: the trapezoid gets 8/9 of the weight.
+    np.testing.assert_allclose(fused_joint_displacement(q_a, q_b, v_a, v_b, 0.05, 0.002, 0.02),
+                               (dq + 8.0 * trapezoid) / 9.0)

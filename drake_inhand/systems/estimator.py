@@ -12,7 +12,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_inhand.estimation.inhand_filter import FilterState, InHandFilter, initial_state
+from drake_inhand.estimation.filter_state import FilterState, initial_state
+from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.model.setup import EstimationSetup, SetupError
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
+from drake_inhand.estimation.filter_state import initial_state
+from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.estimation.metrics import object_frame_errors
 from drake_inhand.evaluation.bench_cases import FAULT_CASES
 from drake_inhand.evaluation.evaluate import RunJob, job_scenario

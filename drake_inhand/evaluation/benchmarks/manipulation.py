@@ -35,7 +35,7 @@ import numpy as np
 
 from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation.estimator_config import parse_override
-from drake_inhand.estimation.inhand_filter import fused_joint_displacement
+from drake_inhand.estimation.joint_readings import fused_joint_displacement
 from drake_inhand.estimation.se3 import log_so3
 from drake_inhand.evaluation.evaluate import (
     PAPER,

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.math import RigidTransform
 
-from drake_inhand.estimation.inhand_filter import InHandFilter, initial_state
+from drake_inhand.estimation.filter_state import initial_state
+from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import (
