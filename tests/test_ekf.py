@@ -1,5 +1,6 @@
-"""Tests of drake_inhand.estimation.ekf: the Joseph/Cholesky update equals the textbook Kalman filter,
-keeps P symmetric positive definite, gates outliers and never raises on bad measurements."""
+"""Tests of drake_inhand.estimation.ekf: the Joseph/Cholesky update equals the textbook
+Kalman filter, keeps P symmetric positive definite, gates outliers and never raises on bad
+measurements."""
 
 import numpy as np
 import pytest

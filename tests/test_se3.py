@@ -1,4 +1,5 @@
-"""Tests of drake_inhand.estimation.se3: Exp/Log on SO(3), the retract/local pair and its conventions."""
+"""Tests of drake_inhand.estimation.se3: Exp/Log on SO(3), the retract/local pair and its
+conventions."""
 
 import numpy as np
 import pytest

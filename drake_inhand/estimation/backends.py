@@ -13,7 +13,7 @@ Tests hold the two equal.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -22,10 +22,8 @@ from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation import torque_models as tm
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.estimation.filter_state import FilterState, contact_forces
+from drake_inhand.estimation.measurement import MeasurementModel, Rows
 from drake_inhand.estimation.se3 import exp_so3, renormalize
-
-if TYPE_CHECKING:
-    from drake_inhand.estimation.measurement import MeasurementModel, Rows
 
 
 class FilterBackend(Protocol):

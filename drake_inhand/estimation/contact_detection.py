@@ -74,7 +74,7 @@ def normal_force_from_torque(J_PCf: np.ndarray, n_P: np.ndarray, tau: np.ndarray
 
 @numba.njit(cache=True)
 def _normal_forces(J, n, tau, rcond):
-    # Loops, not einsums: at a 1 ms period the step cannot spare numpy's µs a call.
+    # Loops, not einsums: at a 1 ms period the step cannot spare numpy's overhead a call.
     k, _, m = J.shape
     f = np.zeros(k)
     for c in range(k):
@@ -115,8 +115,8 @@ def unexplained_torque(tau: np.ndarray, J_PCf: np.ndarray, directions_P: np.ndar
 
 @numba.njit(cache=True)
 def _unexplained_torque(tau, J, directions, rcond):
-    # Gram-Schmidt, each vector orthogonalised twice ("twice is enough"), in loops: a few µs
-    # a step, where numpy's SVD of the same (16 × 33) matrix costs tens.
+    # Gram-Schmidt, each vector orthogonalised twice ("twice is enough"), in loops: several
+    # times cheaper than numpy's SVD of the same (16 × 33) matrix.
     n, m, k = J.shape[0], tau.size, directions.shape[2]
     columns = np.empty((n * k, m))  # one torque column a row
     longest = 0.0

@@ -8,14 +8,13 @@ the object at the state's pose, and on the contacts' kinematics of that step
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from drake_inhand.estimation import contact_detection as cd
 from drake_inhand.estimation import ekf
 from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation import torque_models as tm
+from drake_inhand.estimation.backends import FilterBackend
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.estimation.filter_state import (
     RECENT_EVENTS,
@@ -24,10 +23,7 @@ from drake_inhand.estimation.filter_state import (
     FilterState,
     contact_forces,
 )
-
-if TYPE_CHECKING:
-    from drake_inhand.estimation.backends import FilterBackend
-    from drake_inhand.estimation.geometry import GraspGeometry
+from drake_inhand.estimation.geometry import GraspGeometry
 
 # A contact's anchor moves within its chart (its tangent plane at the last surface query) until
 # its moves since that query add up to this (m); then the surface is queried again. Off a

@@ -47,7 +47,7 @@ def alignment_rows(R_PO: np.ndarray, n_O: np.ndarray, u_P: np.ndarray, J_omega: 
     n_P = R_PO @ n_O
     u_P = np.asarray(u_P, dtype=float).reshape(-1, 3)
     h = u_P @ n_P
-    # n × u for each row u, as u S(n)ᵀ: np.cross costs tens of µs on a (1, 3) array.
+    # n × u for each row u, as u S(n)ᵀ: np.cross's overhead dominates on a (1, 3) array.
     S_n = np.array([[0.0, -n_P[2], n_P[1]], [n_P[2], 0.0, -n_P[0]], [-n_P[1], n_P[0], 0.0]])
     H_theta = u_P @ S_n.T
     J_q = -H_theta @ J_omega

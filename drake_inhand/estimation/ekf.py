@@ -1,7 +1,8 @@
 """Error-state EKF maths as plain functions over numpy arrays (numpy and scipy only).
 
 The mean of the state is kept by the caller: the pose X_PO lives on the manifold and the
-correction ``delta`` returned by :func:`update` is applied with ``se3.retract`` (DESIGN.md 3).
+correction ``delta`` returned by :func:`update` is applied with ``se3.retract``
+(docs/design.md, 'Notation and state').
 These functions only see the error state: its covariance ``P`` (n, n), the process noise, the
 innovation ``ν = z − h(y)`` (k,) and the Jacobian ``H = ∂h/∂δy`` (k, n).
 """
@@ -31,10 +32,11 @@ def predict_covariance(P: np.ndarray, Q: np.ndarray, F: np.ndarray | None = None
     P : numpy.ndarray (n, n)
         Covariance of the error state before the prediction.
     Q : numpy.ndarray (n, n)
-        Process noise of this step (``Q_c Δt`` for a density ``Q_c`` per second, DESIGN.md 4).
+        Process noise of this step (``Q_c Δt`` for a density ``Q_c`` per second;
+        docs/design.md, 'Prediction').
     F : numpy.ndarray (n, n), optional
-        Jacobian of the prediction in the error state; identity when None (DESIGN.md 4: the
-        dependence of the object twist on the state is neglected).
+        Jacobian of the prediction in the error state; identity when None (docs/design.md,
+        'Prediction': the dependence of the object twist on the state is neglected).
 
     Returns
     -------

@@ -55,7 +55,7 @@ class ContactEvent:
 class FilterState:
     R_PO: np.ndarray  # (3, 3)
     p_PO: np.ndarray  # (3,)
-    P: np.ndarray  # (6 + 3n, 6 + 3n) error-state covariance
+    P: np.ndarray  # (6 + bn, 6 + bn) error-state covariance, b = 2 + force_dim per contact
     Q_c: np.ndarray  # same shape: process noise density (per second)
     contacts: list[Contact] = dc.field(default_factory=list)
     q_prev: np.ndarray | None = None  # measured q of the last accepted step

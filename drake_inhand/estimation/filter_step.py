@@ -14,24 +14,19 @@ trapezoid of the measured velocities (the paper's ``q̇ Δt``) by their noise.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from drake_inhand.estimation import ekf
 from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation import torque_models as tm
-from drake_inhand.estimation.backends import choose_backend
+from drake_inhand.estimation.backends import FilterBackend, choose_backend
 from drake_inhand.estimation.contact_management import ContactManager
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.estimation.filter_state import FilterState
+from drake_inhand.estimation.geometry import GraspGeometry
 from drake_inhand.estimation.joint_readings import fused_joint_displacement, screen_readings
 from drake_inhand.estimation.measurement import MeasurementModel
-
-if TYPE_CHECKING:
-    from drake_inhand.estimation.backends import FilterBackend
-    from drake_inhand.estimation.geometry import GraspGeometry
 
 # A step up to this many times the period, or the last step if the source is slower than the
 # period, is an ordinary step (a dropped sample makes one twice as long); a longer one spans

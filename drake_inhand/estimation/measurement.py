@@ -10,8 +10,6 @@ with the object placed at the state's pose. Frames: P palm, O object; all SI.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from drake_inhand.estimation import edge_alignment, ekf
@@ -19,9 +17,7 @@ from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation import torque_models as tm
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.estimation.filter_state import FilterState, contact_forces
-
-if TYPE_CHECKING:
-    from drake_inhand.estimation.geometry import GraspGeometry
+from drake_inhand.estimation.geometry import GraspGeometry
 
 Rows = tuple[np.ndarray, np.ndarray, np.ndarray]  # ν (k,), H (k, dim), R (k, k)
 

@@ -1,17 +1,15 @@
-"""The filter step's update, compiled: the default models' ν, H and R, and the Joseph form.
+"""The filter step's update, compiled: the default models' ν, H and R, the Joseph form and
+the contacts' correction (``backends.CompiledBackend``).
 
 The default step stacks the contact positions (9) (``position_model: cartesian``) on the
 hard-finger torques (12)–(13), then the box links' level edges (``edge_alignment``).
-Assembled from numpy calls (``InHandFilter.measurement``'s reference path, on
-``grasp_models``), building ν, H and R cost about 120 µs a step with 4 contacts and 160 µs
-with 12; ``cartesian_hard_finger``, its arguments gathered, 40 and 60 µs
-(``benchmarks.step_phases``). With the fingertip grasp's thumb on the handle, the level
-edges in numpy made the measurement 312 µs a step, compiled 206 µs. ``joseph`` is
-``ekf.joseph_form`` compiled: with 4 contacts (26 states) the calls around its products cost
-more than the products, and the step's gain and covariance goes from about 125 to 60 µs;
-with 12 (66 states) it is mostly arithmetic, 265 to 190 µs. The maths is that of
-``grasp_models``, ``edge_alignment`` and ``ekf``, which stay the reference; tests hold the
-two equal.
+Assembled from numpy calls (``measurement.MeasurementModel``, the reference), most of the
+time of building ν, H and R goes to the calls, not their arithmetic, on the step's small
+arrays; ``cartesian_hard_finger`` builds them in one compiled call (the time of each part:
+``benchmarks.step_phases``). ``joseph`` is ``ekf.joseph_form`` compiled, for the same
+reason at a few contacts (at many it is mostly arithmetic). The maths is that of
+``grasp_models``, ``torque_models``, ``edge_alignment`` and ``ekf``, which stay the
+reference; tests hold the two equal.
 
 Frames: P palm, O object; shapes as in ``grasp_models``. All SI.
 """
@@ -196,9 +194,9 @@ def _level_edges(R_PO, n_O, J, edge_index, U_PG, J_omega, faces, cos_face, sin_l
 
 @numba.njit(cache=True)
 def correct_contacts(forces, blocks, T_O, p_OCo, chart_travel, mu, reanchor_distance):
-    """The contacts' part of the correction (``InHandFilter.apply_correction``): forces
+    """The contacts' part of the correction (``FilterBackend.correct_contacts``): forces
     [f_n, f_t] (n, 3) + their corrections, clamped to the friction cone
-    (``grasp_models.project_to_cone``); each anchor p_OCo (n, 3) moved by T_O ξ (T_O
+    (``torque_models.project_to_cone``); each anchor p_OCo (n, 3) moved by T_O ξ (T_O
     (n, 3, 2), ξ the first two of blocks (n, 5)); and its travel in its chart, which stays
     the chart while ``chart_travel`` + the move ≤ ``reanchor_distance`` (m). Returns the
     forces, the moved anchors, the travels and whether each stays in its chart."""

@@ -1,11 +1,10 @@
 """The filter step's pose arithmetic, compiled: the motion model (6) and the rotation updates.
 
 ``grasp_models.object_twist`` and ``predict_pose``, and ``se3.exp_so3`` with ``renormalize``,
-are a dozen numpy calls of 1–5 µs on a handful of numbers each: at 1 kHz those calls, not
-their arithmetic, made the power grasp's prediction 106 µs a step, 41 µs in one compiled call
-(``benchmarks.step_phases``). These are the same formulas in one compiled call each, used
-with the default (compiled) update; the numpy functions stay the reference, and tests hold
-the two equal.
+are a dozen numpy calls on a handful of numbers each: at 1 kHz those calls, not their
+arithmetic, make up most of the prediction's time (``benchmarks.step_phases``). These are
+the same formulas in one compiled call each (``backends.CompiledBackend``); the numpy
+functions stay the reference, and tests hold the two equal.
 
 Frames: P palm, O object; shapes as in ``grasp_models``. All SI.
 """

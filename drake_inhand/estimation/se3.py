@@ -1,9 +1,9 @@
 """Rotations and poses on the manifold, numpy only.
 
-Perturbation convention of the whole project (DESIGN.md 3): a 6-vector ``δx = [δp; δθ]``
-acts on a pose X_PO = (R, p) as ``p ← p + δp``, ``R ← Exp(δθ) R``, with δθ expressed in P.
-``retract`` applies it, ``local`` is its inverse. Quaternions and Euler angles are never
-added or subtracted.
+Perturbation convention of the whole project (docs/design.md, 'Notation and state'): a
+6-vector ``δx = [δp; δθ]`` acts on a pose X_PO = (R, p) as ``p ← p + δp``, ``R ← Exp(δθ) R``,
+with δθ expressed in P. ``retract`` applies it, ``local`` is its inverse. Quaternions and
+Euler angles are never added or subtracted.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def skew_stack(w: np.ndarray) -> np.ndarray:
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
-    # Scalars in Python floats: numpy's norm, sin and cos of one number cost microseconds
-    # each, and the filter calls this at every step.
+    # Scalars in Python floats: numpy's norm, sin and cos of one number cost more in call
+    # overhead than in arithmetic, and the filter calls this at every step.
     x, y, z = np.asarray(w, dtype=float).tolist()
     angle = math.hypot(x, y, z)
     if not math.isfinite(angle):  # as numpy would have it: NaN, not an exception from math
@@ -85,7 +85,8 @@ def local(X: RigidTransform, Y: RigidTransform) -> np.ndarray:
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for (3,) or (n, 3) arrays; np.cross costs ~15 µs a call on the estimator's path."""
+    """a × b for (3,) or (n, 3) arrays, without np.cross's per-call overhead (the estimator
+    calls it at every step)."""
     if a.ndim == 1 and b.ndim == 1:  # two vectors: Python floats beat any array call
         (ax, ay, az), (bx, by, bz) = a.tolist(), b.tolist()
         return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
