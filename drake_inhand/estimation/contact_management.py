@@ -3,7 +3,9 @@
 
 Each method works on a ``FilterState`` in place, with the model at the step's measured q and
 the object at the state's pose, and on the contacts' kinematics of that step
-(``grasp_models.ContactArrays``). Frames: P palm, O object, L a hand link; all SI.
+(``grasp_models.ContactArrays``). Frames: P palm, O object, L a hand link; all SI. The
+models: docs/design.md, 'Contact points (11), re-anchoring and slip' and 'Detection
+(21)–(23) and loss (25)'.
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ each a method of its own: ``screen``, ``predict``, ``external_torque``, ``kinema
 and object (``estimation.geometry.GraspGeometry``); the LeafSystem only unpacks its context.
 
 Prediction uses the joints' displacement over the step, fusing the measured ``Δq`` with the
-trapezoid of the measured velocities (the paper's ``q̇ Δt``) by their noise.
+trapezoid of the measured velocities (the paper's ``q̇ Δt``) by their noise. The phases:
+docs/design.md, 'The filter step'.
 """
 
 from __future__ import annotations

@@ -407,7 +407,7 @@ def joint_position_model(q_hat_prev: np.ndarray, R_PO: np.ndarray, p_PO: np.ndar
 
     Joints whose columns of J are zero (links without contact) get ``ĥ_q = q̂_prev`` and zero
     rows of H; the caller puts the measured values into q̂_prev there (docs/design.md,
-    'Measurement'), so their innovation is zero.
+    'Joint position model (8)'), so their innovation is zero.
 
     Parameters
     ----------

@@ -5,7 +5,8 @@ torques (12)–(13) and the box links' level edges, and the χ² gate.
 ``backends.CompiledBackend`` builds the default models' rows in ``measurement_kernel`` from
 the inputs gathered here (``flat_gaps``, ``edge_inputs``). Each method reads the state and the
 contacts' kinematics of one step (``grasp_models.ContactArrays``) at the model's measured q,
-with the object placed at the state's pose. Frames: P palm, O object; all SI.
+with the object placed at the state's pose. Frames: P palm, O object; all SI. The rows and
+their order: docs/design.md, 'Measurement' and 'The update'.
 """
 
 from __future__ import annotations

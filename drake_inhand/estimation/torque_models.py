@@ -68,8 +68,8 @@ def torque_model(R_PO: np.ndarray, contacts: ContactArrays, forces: np.ndarray
 
 def frictional_torque_model(R_PO: np.ndarray, contacts: ContactArrays, forces: np.ndarray
                             ) -> tuple[np.ndarray, np.ndarray]:
-    """Hard-finger contacts with friction (docs/design.md, 'Measurement'):
-    ``ĥ_τ = Σ_i J_iᵀ λ_i``.
+    """Hard-finger contacts with friction (docs/design.md, 'Torque model (12)–(13) and
+    hard-finger contacts'): ``ĥ_τ = Σ_i J_iᵀ λ_i``.
 
     ``λ_i = R_PO (n_O,i f_n,i + T_O,i f_t,i)``: a 3-D force in the contact frame, which is
     attached to the object's anchor and so turns with it. Its normal part is the paper's
@@ -134,7 +134,7 @@ def project_to_cone(forces: np.ndarray, mu: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# Torque conversion (docs/design.md, 'Measurement')
+# Torque conversion (docs/design.md, 'Actuator and external torque')
 
 
 def external_torque_from_actuator(tau_act: np.ndarray, tau_g: np.ndarray, v: np.ndarray,
