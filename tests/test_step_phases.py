@@ -1,10 +1,15 @@
-"""The step-phase benchmark: its phases account for the step, and bad arguments stop it."""
+"""The step-phase benchmark: its phases account for the step, coal answers its distance
+queries as ours, and bad arguments stop it."""
 
 import json
 
+import numpy as np
 import pytest
 
-from drake_inhand.evaluation.benchmarks import step_phases
+from drake_inhand.evaluation.benchmarks import coal_distances, step_phases
+from drake_inhand.evaluation.benchmarks.coal_distances import QueryRecorder
+from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 
 def test_phases_account_for_the_step(tmp_path, capsys):
@@ -46,3 +51,39 @@ def test_bad_arguments_stop_before_any_run(arguments):
     with pytest.raises(SystemExit) as stop:
         step_phases.main(arguments)
     assert stop.value.code == 2
+
+
+@pytest.mark.parametrize("name", ["power_grasp", "fingertip_grasp"])
+def test_coal_answers_the_recorded_distance_queries_as_ours(name):
+    """The estimator's link–object queries, recorded with the hand closing on the object
+    (the bottle's hull, the brush's boxes; apart and penetrating), answered again by coal
+    from the same Drake shapes: the same nearest distances per link."""
+    pytest.importorskip("coal")
+    _, scenario = load_scenario(name)
+    model = EstimatorModel(estimation_setup(scenario))
+    X_PO = scenario.object.X_PO.GetDeterministicValue()
+    rng = np.random.default_rng(2)
+    recorder = QueryRecorder()
+    recorder.counting = True
+    with recorder.installed():
+        for closing in np.linspace(0.0, 1.2, 13):
+            q = closing + rng.normal(scale=0.05, size=model.num_joints)
+            model.set_configuration(q, X_PO)
+            model.link_object_distances(0.01)
+            model.link_gap_arrays(list(range(len(model.link_names))))
+    assert len(recorder.queries) == 26
+    distances = np.concatenate([query.distance for query in recorder.queries])
+    assert distances.min() < -1e-4  # penetrating pairs: EPA's answers are compared too
+    result = coal_distances.compare(recorder.queries, steps=13, repeats=1)
+    assert result["groups_compared"] > 13 * len(model.link_names)
+    assert result["num_disagreements"] == 0, result["disagreements"]
+    assert result["max_abs_difference_m"] <= coal_distances.AGREEMENT
+    assert result["ours_us_per_step"] > 0.0 and result["coal_us_per_step"] > 0.0
+
+
+def test_coal_option_without_coal_stops_before_any_run(monkeypatch, capsys):
+    monkeypatch.setattr(coal_distances, "coal", None)
+    with pytest.raises(SystemExit) as stop:
+        step_phases.main(["--scenarios", "fingertip_grasp", "--coal"])
+    assert stop.value.code == 2
+    assert "--coal needs the coal package" in capsys.readouterr().err

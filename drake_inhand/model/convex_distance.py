@@ -44,30 +44,38 @@ _SEED_DIRECTIONS /= np.linalg.norm(_SEED_DIRECTIONS, axis=1)[:, None]
 class ConvexSet:
     """A convex shape: the hull of ``vertices`` (V, 3), in its body's frame, inflated by
     ``radius`` (m). ``neighbours[i]`` are the vertices joined to vertex i by a hull edge
-    (empty for sets small enough to scan)."""
+    (empty for sets small enough to scan). ``shape`` and ``X_BG`` are the Drake shape and
+    its pose in the body it was made from (None if not made by :func:`convex_set`), for
+    building the same shape elsewhere (another distance library)."""
 
     vertices: np.ndarray
     radius: float
     neighbours: tuple[tuple[int, ...], ...]
+    shape: object = dc.field(default=None, compare=False)
+    X_BG: RigidTransform | None = dc.field(default=None, compare=False)
 
 
 def convex_set(shape, X_BG: RigidTransform) -> ConvexSet | None:
     """The ConvexSet of a Drake shape posed at X_BG in its body B, or None if unsupported."""
     R, p = X_BG.rotation().matrix(), X_BG.translation()
+
+    def made(vertices, radius, neighbours=()):
+        return ConvexSet(vertices, radius, neighbours, shape=shape, X_BG=X_BG)
+
     if isinstance(shape, Box):
         half = np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-        return ConvexSet(corners * half @ R.T + p, 0.0, ())
+        return made(corners * half @ R.T + p, 0.0)
     if isinstance(shape, Sphere):
-        return ConvexSet(p[None, :].copy(), shape.radius(), ())
+        return made(p[None, :].copy(), shape.radius())
     if isinstance(shape, Capsule):
         ends = np.array([[0.0, 0.0, -shape.length() / 2.0], [0.0, 0.0, shape.length() / 2.0]])
-        return ConvexSet(ends @ R.T + p, shape.radius(), ())
+        return made(ends @ R.T + p, shape.radius())
     if isinstance(shape, Convex | Mesh):
         hull = shape.GetConvexHull()
         vertices = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
         if len(vertices) <= _SCAN_LIMIT:
-            return ConvexSet(vertices @ R.T + p, 0.0, ())
+            return made(vertices @ R.T + p, 0.0)
         neighbours = [set() for _ in vertices]
         data, k = hull.face_data(), 0
         while k < len(data):
@@ -76,16 +84,17 @@ def convex_set(shape, X_BG: RigidTransform) -> ConvexSet | None:
                 neighbours[i].add(j)
                 neighbours[j].add(i)
             k += data[k] + 1
-        return ConvexSet(vertices @ R.T + p, 0.0, tuple(tuple(sorted(n)) for n in neighbours))
+        return made(vertices @ R.T + p, 0.0, tuple(tuple(sorted(n)) for n in neighbours))
     return None
 
 
 class ShapeTable:
-    """ConvexSets packed for the compiled query: set s owns the vertices
+    """ConvexSets packed for the compiled query: set s (``sets[s]``) owns the vertices
     ``start[s]:start[s + 1]``; vertex i's neighbours are
     ``adjacency[adjacency_start[i]:adjacency_start[i + 1]]`` (indices into all vertices)."""
 
     def __init__(self, sets: list[ConvexSet]):
+        self.sets = tuple(sets)
         counts = [len(s.vertices) for s in sets]
         self.start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.vertices = np.ascontiguousarray(np.concatenate([s.vertices for s in sets]))

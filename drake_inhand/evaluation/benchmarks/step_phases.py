@@ -22,6 +22,10 @@ replay. Only the steps that end with at least ``--min-contacts`` contacts count.
 
 The timers wrap this filter's own methods only, and do not change what it computes: the timed
 pass ends in the same state as the untimed ones (checked).
+
+With ``--coal``, one more pass records the compiled link–object distance queries of the
+counted steps, and ``coal_distances`` answers them again with ours and with coal (GJK/EPA):
+µs a step of each on the same queries, and whether their distances agree.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.filter_state import initial_state
 from drake_inhand.estimation.filter_step import InHandFilter
+from drake_inhand.evaluation.benchmarks import coal_distances
+from drake_inhand.evaluation.benchmarks.coal_distances import QueryRecorder, compare
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import (
@@ -96,9 +102,11 @@ class PhaseTimers:
         setattr(owner, attribute, timed)
 
 
-def run_pass(filter_: InHandFilter, state, log, counted=None, timers: PhaseTimers | None = None):
+def run_pass(filter_: InHandFilter, state, log, counted=None,
+             timers: PhaseTimers | QueryRecorder | None = None):
     """Steps ``filter_`` through the log; returns the step wall times (s) and contact counts.
-    With ``timers``, only the steps marked in ``counted`` add to their totals."""
+    With ``timers`` (anything with a ``counting`` flag), only the steps marked in
+    ``counted`` add to their totals."""
     times, contacts = np.empty(len(log.t)), np.empty(len(log.t), dtype=int)
     for k in range(len(log.t)):
         if timers is not None:
@@ -121,7 +129,7 @@ def scenario_at(name: str, period: float):
 
 
 def measure(name: str, scenario, min_contacts: int, repeats: int,
-            duration: float | None) -> dict:
+            duration: float | None, coal: bool = False) -> dict:
     period = scenario.estimator.period
     log = run_simulation(name, scenario, seed=0, duration=duration, progress=False).log
     X_PO_init = RigidTransform(log.X_PO_init)
@@ -148,6 +156,15 @@ def measure(name: str, scenario, min_contacts: int, repeats: int,
     if not (np.array_equal(state.P, final.P) and np.array_equal(state.R_PO, final.R_PO)):
         raise RuntimeError(f"{name}: the timed pass ended in another state than the untimed")
     steps = int(counted.sum())
+    distance_queries = None
+    if coal:
+        filter_, state = fresh()
+        recorder = QueryRecorder()
+        with recorder.installed():
+            run_pass(filter_, state, log, counted, recorder)
+        if not (np.array_equal(state.P, final.P) and np.array_equal(state.R_PO, final.R_PO)):
+            raise RuntimeError(f"{name}: the recorded pass ended in another state")
+        distance_queries = compare(recorder.queries, steps, repeats)
     per_step = {key: 1e6 * total / steps for key, total in timers.totals.items()}
     timed_step = 1e6 * float(timed_times[counted].mean())
     phases = {label: per_step.get(key, 0.0) for key, label in PHASES}
@@ -168,6 +185,7 @@ def measure(name: str, scenario, min_contacts: int, repeats: int,
         "update_parts_us": update,
         "model_calls_us": {attribute: per_step.get(f"model:{attribute}", 0.0)
                            for attribute in MODEL_CALLS},
+        **({"distance_queries": distance_queries} if coal else {}),
     }
 
 
@@ -184,12 +202,26 @@ def format_result(r: dict) -> str:
             + [(f"  {attribute}", value) for attribute, value in model.items()])
     for label, value in rows:
         lines.append(f"  {label:<40} {value:>8.1f} {100 * value / total:>6.1f} %")
+    if "distance_queries" in r:
+        c = r["distance_queries"]
+        lines += [
+            f"  distance queries, the same {c['queries']} replayed "
+            f"({c['pairs_asked_per_step']:.1f} pairs asked a step):",
+            f"    convex_distance {c['ours_us_per_step']:>8.1f} µs/step",
+            f"    coal {c['coal_version']:<10} {c['coal_us_per_step']:>8.1f} µs/step "
+            f"({c['coal_pairs_computed_per_step']:.1f} pairs computed a step)",
+            f"    coal's calls alone {c['coal_calls_only_us_per_step']:>5.1f} µs/step "
+            f"(pairs and poses prepared beforehand)",
+            f"    {c['groups_compared']} answers compared: max |Δd| "
+            f"{c['max_abs_difference_m']:.2g} m, {c['num_disagreements']} beyond "
+            f"{c['agreement_m']:g} m ({c['groups_skipped_failed']} left out: ours failed)"]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drake_inhand.evaluation.benchmarks.step_phases",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_inhand.evaluation.benchmarks.step_phases",
+        description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["fingertip_grasp", "power_grasp"],
                         choices=scenario_names())
     parser.add_argument("--period", type=float, default=0.001)
@@ -198,6 +230,8 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--coal", action="store_true",
+                        help="also answer the distance queries with coal and compare")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be at least 1, got {args.repeats}")
@@ -205,12 +239,15 @@ def main(argv=None) -> int:
         parser.error(f"--min-contacts must be non-negative, got {args.min_contacts}")
     if args.duration is not None and args.duration <= 0:
         parser.error(f"--duration must be positive, got {args.duration}")
+    if args.coal and coal_distances.coal is None:
+        parser.error("--coal needs the coal package: pip install coal (or the [dev] extra)")
     try:
         scenarios = {name: scenario_at(name, args.period) for name in args.scenarios}
     except ValueError as error:
         parser.error(str(error))
     try:
-        results = [measure(name, scenario, args.min_contacts, args.repeats, args.duration)
+        results = [measure(name, scenario, args.min_contacts, args.repeats, args.duration,
+                           args.coal)
                    for name, scenario in scenarios.items()]
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
