@@ -5,6 +5,7 @@ import dataclasses as dc
 
 import numpy as np
 import pytest
+from jacobians import numerical_jacobian
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_inhand.estimation import edge_alignment as ea
@@ -17,15 +18,6 @@ from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
 
 STEP = 1e-6
-
-
-def central(function, dim):
-    columns = []
-    for k in range(dim):
-        e = np.zeros(dim)
-        e[k] = STEP
-        columns.append((function(e) - function(-e)) / (2 * STEP))
-    return np.column_stack(columns)
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +46,10 @@ def test_the_rows_jacobians_are_central_differences_on_the_manifold(brush_model,
     u_P = (model.R_PL(link) @ R_LG @ u_G).T
     h, H_theta, J_q = ea.alignment_rows(R_PO, n_O, u_P, model.angular_jacobian(link))
     np.testing.assert_allclose(h, h_at(q, R_PO), atol=1e-15)
-    np.testing.assert_allclose(H_theta, central(lambda d: h_at(q, exp_so3(d) @ R_PO), 3),
-                               atol=1e-8)
-    np.testing.assert_allclose(J_q, central(lambda d: h_at(q + d, R_PO), model.num_joints),
-                               atol=1e-8)
+    turned = numerical_jacobian(lambda d: h_at(q, exp_so3(d) @ R_PO), 3, STEP)
+    moved = numerical_jacobian(lambda d: h_at(q + d, R_PO), model.num_joints, STEP)
+    np.testing.assert_allclose(H_theta, turned, atol=1e-8)
+    np.testing.assert_allclose(J_q, moved, atol=1e-8)
     assert np.abs(J_q).max() > 0.1 and np.abs(H_theta).max() > 0.1
 
 

@@ -4,6 +4,7 @@ and the contacts' stacked kinematics."""
 
 import numpy as np
 import pytest
+from jacobians import numerical_jacobian
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, SpatialInertia
@@ -79,16 +80,6 @@ def perturbed(X_PO, contacts, forces, surface, delta, force_dim):
                                           T_O=gm.tangent_basis(n_O), n_O=n_O))
         new_forces.append(forces[i] + delta[gm.contact_force_slice(i, force_dim)])
     return X.rotation().matrix(), X.translation(), moved, np.array(new_forces)
-
-
-def numerical_jacobian(function, dim, step):
-    """Central differences of function(δy) at δy = 0, column by column."""
-    columns = []
-    for k in range(dim):
-        e = np.zeros(dim)
-        e[k] = step
-        columns.append((function(e) - function(-e)) / (2.0 * step))
-    return np.column_stack(columns)
 
 
 # Central differences are exact to O(h² ∂³h) + O(ε/h). Step 1e-6 on quantities of order 0.1 m
@@ -244,13 +235,20 @@ def test_predict_pose_equals_retract_of_the_twist(seed):
     np.testing.assert_allclose(p, expected.translation(), atol=1e-15)
 
 
+def over_cases(test):
+    """Each seed and surface, with normal-only (1) and hard-finger (3) force blocks."""
+    for mark in (pytest.mark.parametrize("seed", SEEDS),
+                 pytest.mark.parametrize("surface", SURFACES),
+                 pytest.mark.parametrize("force_dim", [1, 3])):
+        test = mark(test)
+    return test
+
+
 # ---------------------------------------------------------------------------------------------
 # Object contact points (9) and their Jacobian
 
 
-@pytest.mark.parametrize("force_dim", [1, 3])
-@pytest.mark.parametrize("surface", SURFACES)
-@pytest.mark.parametrize("seed", SEEDS)
+@over_cases
 def test_object_contact_point_jacobian_equals_finite_differences(seed, surface, force_dim):
     _, X_PO, contacts, forces = case(seed, surface)
     forces = np.repeat(forces[:, None], force_dim, axis=1)
@@ -305,9 +303,7 @@ def test_gap_jacobian_equals_finite_differences(seed):
 # Joint position model (8)
 
 
-@pytest.mark.parametrize("force_dim", [1, 3])
-@pytest.mark.parametrize("surface", SURFACES)
-@pytest.mark.parametrize("seed", SEEDS)
+@over_cases
 def test_joint_position_model_jacobian_equals_finite_differences(seed, surface, force_dim):
     rng, X_PO, contacts, forces = case(seed, surface)
     forces = np.repeat(forces[:, None], force_dim, axis=1)

@@ -16,7 +16,6 @@ with the removal's reason. ``--fault`` runs one of the bench's sensor fault case
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ from drake_inhand.estimation.filter_state import initial_state
 from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.estimation.metrics import object_frame_errors
 from drake_inhand.evaluation.bench_cases import FAULT_CASES
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.evaluate import RunJob, job_scenario
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, scenario_names
@@ -94,9 +94,7 @@ def format_row(row: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.contact_trace",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.contact_trace", __doc__)
     parser.add_argument("--scenario", required=True, choices=scenario_names())
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--start", type=float, default=0.0, help="first stamp shown (s)")

@@ -17,13 +17,13 @@ whose object is not made of boxes has no flat faces to report.
 
 from __future__ import annotations
 
-import argparse
 import copy
 from pathlib import Path
 
 import numpy as np
 
 from drake_inhand.estimation import edge_alignment
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.evaluate import (
     RunJob,
     job_scenario,
@@ -108,9 +108,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.level_edges",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.level_edges", __doc__)
     parser.add_argument("--scenarios", nargs="*", default=list(DEFAULT_SCENARIOS),
                         help=f"default: {' '.join(DEFAULT_SCENARIOS)}")
     parser.add_argument("--seeds", default="0-3")

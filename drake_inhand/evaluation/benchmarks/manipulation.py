@@ -27,7 +27,6 @@ with another contact model, as in ``drake-inhand evaluate``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses as dc
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation.estimator_config import parse_override
 from drake_inhand.estimation.joint_readings import fused_joint_displacement
 from drake_inhand.estimation.se3 import log_so3
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.evaluate import (
     PAPER,
     RunJob,
@@ -311,9 +311,7 @@ def format_contact_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.manipulation",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.manipulation", __doc__)
     parser.add_argument("--scenarios", nargs="*", default=[DEFAULT_SCENARIO],
                         help=f"default: {DEFAULT_SCENARIO}")
     parser.add_argument("--seeds", default="0-9")

@@ -18,12 +18,12 @@ there.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
 from drake_inhand.estimation.observability import one_look_sigmas, true_contacts
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.evaluate import (
     RunJob,
     estimator_overrides,
@@ -106,9 +106,7 @@ def format_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.observability",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.observability", __doc__)
     parser.add_argument("--scenarios", nargs="*", default=None, help="default: all")
     parser.add_argument("--seeds", default="0-9")
     parser.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")

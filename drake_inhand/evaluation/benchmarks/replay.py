@@ -12,7 +12,6 @@ scenario's estimator period (``--period`` to change it). Prints a table, writes 
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import sys
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.logs import writers
 from drake_inhand.logs.native import NativeLog, save_native_log
@@ -123,9 +123,7 @@ def _model_joints(scenario) -> list[str]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.replay",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.replay", __doc__)
     parser.add_argument("--scenario", default="power_grasp")
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--period", type=float, help="estimator period (s); default: scenario")

@@ -20,12 +20,12 @@ normal in O, and the contact point C (the pair's midpoint) in O (mm).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.simulation import HAND, build_simulation
@@ -96,9 +96,7 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.sim_contacts",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.sim_contacts", __doc__)
     parser.add_argument("--scenario", required=True, choices=scenario_names())
     parser.add_argument("--times", type=float, nargs="+", required=True,
                         help="simulated times (s), increasing")

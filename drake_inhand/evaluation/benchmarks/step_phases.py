@@ -30,7 +30,6 @@ counted steps, and ``coal_distances`` answers them again with ours and with coal
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import sys
@@ -42,7 +41,7 @@ from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.filter_state import initial_state
 from drake_inhand.estimation.filter_step import InHandFilter
-from drake_inhand.evaluation.benchmarks import coal_distances
+from drake_inhand.evaluation.benchmarks import coal_distances, command_parser
 from drake_inhand.evaluation.benchmarks.coal_distances import QueryRecorder, compare
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.model.estimator_model import EstimatorModel
@@ -219,9 +218,7 @@ def format_result(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.step_phases",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.step_phases", __doc__)
     parser.add_argument("--scenarios", nargs="+", default=["fingertip_grasp", "power_grasp"],
                         choices=scenario_names())
     parser.add_argument("--period", type=float, default=0.001)

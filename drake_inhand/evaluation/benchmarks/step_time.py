@@ -19,7 +19,6 @@ median and p95), and the spread of the run medians is printed with them.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import sys
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.logs.joint_log import from_native
 from drake_inhand.sim.replay import prepare_log, run_replay
@@ -88,9 +88,7 @@ def busy_step_times(estimate, min_contacts: int) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drake_inhand.evaluation.benchmarks.step_time",
-        description=__doc__.splitlines()[0])
+    parser = command_parser("drake_inhand.evaluation.benchmarks.step_time", __doc__)
     parser.add_argument("--scenarios", nargs="+", default=["fingertip_grasp", "power_grasp"])
     parser.add_argument("--period", type=float, default=0.001)
     parser.add_argument("--min-contacts", type=int, default=4)
