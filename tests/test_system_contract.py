@@ -11,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
-from drake_inhand.systems.estimator import InHandPoseEstimator
+from drake_inhand.systems.estimator import InHandPoseEstimator, StepTimer
 
 PERIOD = 0.005
 STEPS = 120  # 0.6 s: the grasp closes and several contacts are added
@@ -155,3 +155,15 @@ def test_the_step_timer_is_a_side_channel_outside_the_state(setup, samples):
     assert all(seconds > 0 for seconds in estimator.step_timer.seconds)
     state = estimator.filter_state(run.context)
     assert not any("wall" in name or "seconds" in name for name in vars(state))
+
+
+def test_the_step_timer_holds_the_last_steps_in_constant_memory():
+    timer = StepTimer(capacity=4)
+    assert np.isnan(timer.last()) and len(timer.stamps) == 0
+    for k in range(10):
+        timer.record(0.05 * k, 1e-4 * k)
+    assert timer.count == 10 and timer.last() == pytest.approx(9e-4)
+    np.testing.assert_allclose(timer.stamps, [0.30, 0.35, 0.40, 0.45])
+    np.testing.assert_allclose(timer.seconds, [6e-4, 7e-4, 8e-4, 9e-4])
+    held = timer.at(np.array([0.05, 0.40]))
+    assert np.isnan(held[0]) and held[1] == pytest.approx(8e-4)

@@ -219,8 +219,9 @@ def estimator_metrics(estimate_t, X_PO_est, P_pose, in_contact_est, step_times,
     summary also names the scored links held without a true contact (``false_contacts``).
     """
     summary = {
-        "step_time_ms_median": 1e3 * float(np.median(step_times)),
-        "step_time_ms_p95": 1e3 * float(np.percentile(step_times, 95)),
+        # NaN: a step whose time the estimator's timer no longer holds.
+        "step_time_ms_median": 1e3 * float(np.nanmedian(step_times)),
+        "step_time_ms_p95": 1e3 * float(np.nanpercentile(step_times, 95)),
         "contacts_median": float(np.median(np.sum(in_contact_est, axis=1))),
         # Every pose and covariance the estimator put out is a number.
         "estimate_finite": bool(np.isfinite(X_PO_est).all() and np.isfinite(P_pose).all()),

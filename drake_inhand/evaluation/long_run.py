@@ -112,7 +112,7 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
         state = estimator.filter_state(context)
         if not ekf.is_symmetric_positive_definite(state.P):
             not_spd.append(k)
-        step_times[k] = estimator.step_timer.seconds[-1] if estimator.step_timer.seconds else np.nan
+        step_times[k] = estimator.step_timer.last()
         contacts[k] = state.num_contacts
         max_dim = max(max_dim, state.P.shape[0])
         if k % MEMORY_EVERY == 0:

@@ -14,6 +14,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_inhand.estimation.filter_state import FilterState, initial_state
 from drake_inhand.estimation.filter_step import InHandFilter
+from drake_inhand.estimation.grasp_models import contact_block_dim
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.model.setup import EstimationSetup, SetupError
 
@@ -31,25 +32,51 @@ class ContactEstimate:
 
 
 class StepTimer:
-    """Wall time of each filter step, kept beside the system rather than in its state (a
-    wall clock is no part of the estimate): (sample stamp, seconds) per step taken."""
+    """Wall time of the last ``capacity`` filter steps, kept beside the system rather than in
+    its state (a wall clock is no part of the estimate): per step taken, its sample's stamp
+    and its seconds. Constant memory: older steps are overwritten (a ring buffer)."""
 
-    def __init__(self):
-        self.stamps: list[float] = []
-        self.seconds: list[float] = []
+    def __init__(self, capacity: int = 1 << 17):
+        # np.full writes the pages now: memory does not grow as the buffer fills.
+        self._stamps = np.full(capacity, np.nan)
+        self._seconds = np.full(capacity, np.nan)
+        self._count = 0
 
     def record(self, stamp: float, seconds: float) -> None:
-        self.stamps.append(stamp)
-        self.seconds.append(seconds)
+        k = self._count % len(self._stamps)
+        self._stamps[k], self._seconds[k] = stamp, seconds
+        self._count += 1
+
+    @property
+    def count(self) -> int:
+        """Steps recorded since construction (held: the last ``capacity`` of them)."""
+        return self._count
+
+    def _held(self) -> np.ndarray:
+        capacity = len(self._stamps)
+        first = max(0, self._count - capacity)
+        return np.arange(first, self._count) % capacity
+
+    @property
+    def stamps(self) -> np.ndarray:
+        """The held steps' sample stamps (s), oldest first."""
+        return self._stamps[self._held()]
+
+    @property
+    def seconds(self) -> np.ndarray:
+        """The held steps' wall times (s), oldest first."""
+        return self._seconds[self._held()]
+
+    def last(self) -> float:
+        """The last step's wall time (s); NaN before the first."""
+        return float(self._seconds[(self._count - 1) % len(self._seconds)]) if self._count \
+            else float("nan")
 
     def at(self, stamps: np.ndarray) -> np.ndarray:
-        """The step time (s) of the last step taken at each of ``stamps``; NaN for none."""
-        last = dict(zip(self.stamps, self.seconds, strict=True))
+        """The wall time (s) of the last held step taken at each of ``stamps``; NaN for none."""
+        held = self._held()
+        last = dict(zip(self._stamps[held].tolist(), self._seconds[held].tolist(), strict=True))
         return np.array([last.get(float(t), np.nan) for t in stamps])
-
-    def clear(self) -> None:
-        self.stamps.clear()
-        self.seconds.clear()
 
 
 @dc.dataclass
@@ -192,8 +219,11 @@ class InHandPoseEstimator(LeafSystem):
         # A pose given as such is taken to the bit; the setup's passes through roll-pitch-yaw.
         X_PO_init = self._setup.X_PO_init if X_PO_init is None else X_PO_init
         self._P_pose_init = np.array(self._setup.initial_estimate.covariance(), dtype=float)
+        # Contact i's block of the error state: ξ (2), then its force (3 or 1).
+        self._block = contact_block_dim(3 if self._config.contact_force_model == "hard_finger"
+                                        else 1)
         # A filter built now compiles the kernels before the first step; it is not kept.
-        self._block = self._new_filter().block
+        self._new_filter()
         self.step_timer = StepTimer()
         self._link_names = list(self._model.link_names)
         self._link_is_felt = list(self._model.link_is_felt)
