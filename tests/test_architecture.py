@@ -107,3 +107,51 @@ def test_the_synthetic_package_layout_matches_the_contract():
              if name.strip()}
     present = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()} | {"cli"}
     assert named == present
+
+
+def _optional_imports(tree) -> set[int]:
+    """Ids of the import nodes inside a ``try`` that catches ImportError: optional ones."""
+    optional = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Try) and any(
+                isinstance(h.type, ast.Name) and h.type.id in ("ImportError",
+                                                               "ModuleNotFoundError")
+                for h in node.handlers):
+            optional |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    return optional
+
+
+def _third_party_imports() -> set[str]:
+    """Top-level names of the packages that the package's modules import (optional imports
+    aside), beside the standard library and itself."""
+    names = set()
+    for path in _modules():
+        tree = ast.parse(path.read_text())
+        optional = _optional_imports(tree)
+        for node in ast.walk(tree):
+            if id(node) in optional:
+                continue
+            if isinstance(node, ast.Import):
+                names |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names) - {"drake_inhand", "__future__"}
+
+
+def test_every_imported_package_is_a_declared_dependency():
+    """A wheel installed with its declared dependencies alone can import every module: each
+    third-party import belongs to a distribution that pyproject.toml requires."""
+    import importlib.metadata
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[<>=!~\[ ;]", requirement, maxsplit=1)[0].lower().replace("_", "-")
+                for requirement in project["dependencies"]}
+    providers = importlib.metadata.packages_distributions()
+    undeclared = {}
+    for name in sorted(_third_party_imports()):
+        distributions = {d.lower().replace("_", "-") for d in providers.get(name, [name])}
+        if not distributions & declared:
+            undeclared[name] = sorted(distributions)
+    assert not undeclared, f"imported but not declared in [project] dependencies: {undeclared}"

@@ -152,8 +152,7 @@ def test_replay_of_the_shipped_sample_log_with_its_scenario(venv, installed, tmp
 
 def test_replay_of_the_shipped_sample_log_with_the_shipped_setup(venv, installed, tmp_path):
     setup = installed["diagrams"] / "setups" / "power_grasp.yaml"
-    if not setup.is_file():
-        pytest.skip(f"no estimation setup {setup} shipped yet")
+    assert setup.is_file(), f"the wheel ships no estimation setup {setup}"
     _replay_sample_log(venv, installed, tmp_path, "--setup", setup)
 
 

@@ -7,6 +7,7 @@ degrees; everything else is SI.
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import chi2
 
 from drake_inhand.estimation.se3 import log_so3, rotation_angle
 
@@ -182,8 +183,6 @@ def inside_3sigma(X_true: np.ndarray, X_est: np.ndarray, P_pose: np.ndarray, axi
 
 def nees_interval(dof: int, probability: float = 0.95) -> tuple[float, float]:
     """The two-sided χ² interval holding a consistent filter's NEES with ``probability``."""
-    from scipy.stats import chi2
-
     tail = (1.0 - probability) / 2
     return float(chi2.ppf(tail, dof)), float(chi2.ppf(1.0 - tail, dof))
 

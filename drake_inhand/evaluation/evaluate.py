@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from drake_inhand.estimation.estimator_config import parse_override
 from drake_inhand.evaluation.bench_cases import calibration_scales
@@ -152,8 +153,6 @@ def run_all(jobs: list, *, processes=None, progress=True, desc="evaluate", work=
     with multiprocessing.get_context("fork").Pool(processes) as pool:
         results = pool.imap(work or run_one, jobs)
         if progress:
-            from tqdm import tqdm
-
             results = tqdm(results, total=len(jobs), desc=desc, unit="run")
         return list(results)
 

@@ -24,6 +24,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from tqdm import tqdm
 
 from drake_inhand.estimation import ekf
 from drake_inhand.sim.scenario import estimation_setup, load_scenario
@@ -96,8 +97,6 @@ def run_long(steps: int, *, scenario_name: str = "fingertip_grasp", grasp_durati
     max_dim, not_spd = 0, []
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=steps, desc="long run", unit="step")
     start = time.perf_counter()
     totals = dict.fromkeys(COUNTERS, 0)

@@ -17,6 +17,8 @@ import dataclasses as dc
 from pathlib import Path
 
 import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_load_typed
 
 from drake_inhand.logs.joint_log import JointLog
 
@@ -28,9 +30,6 @@ class JointMap:
 
 
 def load_joint_map(path) -> JointMap:
-    import yaml
-    from pydrake.common.yaml import yaml_load_typed
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: joint map file does not exist")

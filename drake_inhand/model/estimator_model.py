@@ -41,8 +41,8 @@ from drake_inhand.model.setup import EstimationSetup
 
 
 def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
-    """X·p with numpy: pydrake's RigidTransform @ point costs ~10 µs through its wrapper, and
-    one 3×4 matrix crosses it faster than its rotation and translation apart."""
+    """X·p with numpy: pydrake's RigidTransform @ point is slow through its wrapper, and one
+    3×4 matrix crosses it faster than its rotation and translation apart."""
     X34 = X.GetAsMatrix34()
     return X34[:, :3] @ p + X34[:, 3]
 
@@ -204,15 +204,15 @@ class EstimatorModel:
 
     def place_object(self, R_PO: np.ndarray, p_PO: np.ndarray) -> None:
         """The object pose as the filter keeps it, R_PO (3, 3) and p_PO (3,), which the model
-        reads and never writes into: a RigidTransform each step costs the filter µs."""
+        reads and never writes into: a RigidTransform each step would cost the filter time."""
         self._R_PO, self._p_PO, self._X_PO = R_PO, p_PO, None
         self._body_poses = None  # the links' and the object's, for the compiled query
         self._plant_synced = False
 
     def plant_context(self):
         """The plant's context at the current configuration. The compiled kinematics and
-        distances do not need it, so it is brought up to date only when asked for: pydrake
-        spends 10–20 µs a step setting it."""
+        distances do not need it, so it is brought up to date only when asked for: setting it
+        through pydrake is a large share of a step (docs/performance.md)."""
         if not self._plant_synced:
             self._plant.SetPositions(self._plant_context, self._hand, self._q)
             if self._X_PO is None:
@@ -382,8 +382,7 @@ class _ObjectSurface:
     """The object alone, at rest in its own frame O, for point queries: a re-anchoring asks
     one point, and the hand's model would first update every link's pose (pydrake), then
     measure the point against the links too. Here a query costs the point's distance to the
-    object's geometries only (``benchmarks.step_phases``: the power grasp's surface queries
-    went from 83 to 35 µs a step)."""
+    object's geometries only, less than half the time (docs/performance.md)."""
 
     def __init__(self, setup: EstimationSetup):
         builder = DiagramBuilder()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from tqdm import tqdm
 
 from drake_inhand.estimation import metrics
 from drake_inhand.logs.native import NativeLog
@@ -183,8 +184,6 @@ def progress_bar(duration: float, name: str, enabled: bool, unit: str = "sim s")
     """A tqdm bar over ``duration`` seconds of simulated (or replayed) time; None if off."""
     if not enabled:
         return None
-    from tqdm import tqdm
-
     return tqdm(total=duration, unit=unit, desc=name,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} " + unit
                            + " [{elapsed}<{remaining}]")

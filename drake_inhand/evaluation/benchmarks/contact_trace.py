@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.filter_state import initial_state
 from drake_inhand.estimation.filter_step import InHandFilter
@@ -40,8 +41,6 @@ REPLAY_TOLERANCE = 1e-9
 
 def trace(job: RunJob, start: float, end: float) -> list[dict]:
     """The rows of the steps stamped in [start, end] (s) of ``job``'s run."""
-    from pydrake.math import RigidTransform
-
     scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
                             progress=False)

@@ -1,5 +1,5 @@
 """How level the simulator holds each box link that touches a flat face of the object: the
-evidence behind the estimator's level-edge rows (``drake_inhand/edge_alignment.py``).
+evidence behind the estimator's level-edge rows (``drake_inhand/estimation/edge_alignment.py``).
 
     python -m drake_inhand.evaluation.benchmarks.level_edges --seeds 0-3 --json out/level_edges.json
 
@@ -18,9 +18,11 @@ whose object is not made of boxes has no flat faces to report.
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 
 from drake_inhand.estimation import edge_alignment
 from drake_inhand.evaluation.benchmarks import command_parser
@@ -42,8 +44,6 @@ DEFAULT_SCENARIOS = ("fingertip_grasp", "inhand_rotation")
 def link_angles(job: RunJob, after: float) -> dict:
     """Per touching box link: (steps, 3) angles (deg) of its box axes to the face plane,
     sorted, from ``after`` on."""
-    from pydrake.math import RigidTransform
-
     scenario = copy.deepcopy(job_scenario(job))
     scenario.estimator.enabled = False
     log = run_simulation(job.scenario, scenario, seed=job.seed, progress=False).log
@@ -136,8 +136,6 @@ def main(argv=None) -> int:
           f"{simulated_with(args.contact_model)}.")
     print(format_table(rows))
     if args.json:
-        import json
-
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"table": rows, "runs": runs}, indent=1))
     return 0

@@ -31,6 +31,7 @@ import dataclasses as dc
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 
 from drake_inhand.estimation import grasp_models as gm
 from drake_inhand.estimation.estimator_config import parse_override
@@ -110,8 +111,6 @@ def true_contact_motion(model, log, period: float, rotation_damping_length: floa
     shares of the summed true motion, in rotation and in translation of O's origin (what the
     model explains even with the contacts right), the number of moving steps, and that summed
     true motion (the path: rad, m)."""
-    from pydrake.math import RigidTransform
-
     if log.num_samples < 2:  # nothing before a window that starts the run
         return {"rotation_error_share": 0.0, "translation_error_share": 0.0, "moving_steps": 0,
                 "rotation_path": 0.0, "translation_path": 0.0}
@@ -206,8 +205,6 @@ def replay_window(job: WindowJob) -> list[dict]:
     """Simulates the job's seed once without the estimator and replays its log from the
     window's start twice, from each of ``STARTS``; returns the two replays' summaries, each
     with the motion model's check of that simulation."""
-    from pydrake.math import RigidTransform
-
     scenario = job_scenario(job.run)
     start = window_start(job)
     log = simulated_log(job, scenario, f"{job.run.scenario} seed {job.run.seed}")

@@ -10,10 +10,10 @@ model's signed-distance query at the true pose, and each one's gap is given its 
 error (the contact model's first estimate, before the calibration's factor, and the joint
 sensors' noise), as is each level edge of a box link (``edge_alignment``). Added to the
 vision prior, their information gives the 1σ left along and about each axis of O
-(drake_inhand/observability.py): what one look at the true contacts can tell. It is no bound
-on a filter, which also has the motion and many looks; but where the 1σ stays at the vision
-σ, no contact observes the direction at all, and a filter can only keep the vision estimate
-there.
+(drake_inhand/estimation/observability.py): what one look at the true contacts can tell. It
+is no bound on a filter, which also has the motion and many looks; but where the 1σ stays at
+the vision σ, no contact observes the direction at all, and a filter can only keep the
+vision estimate there.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.observability import one_look_sigmas, true_contacts
 from drake_inhand.evaluation.benchmarks import command_parser
@@ -49,8 +50,6 @@ ERROR_KEYS = ("final_position_error_O_mm", "final_rotation_error_O_deg",
 
 def analyse(job: RunJob) -> dict:
     """One run with the estimator, and what its true contacts at the end observe."""
-    from pydrake.math import RigidTransform
-
     scenario = job_scenario(job)
     result = run_simulation(job.scenario, scenario, seed=job.seed, duration=job.duration,
                             progress=False)

@@ -26,9 +26,9 @@ from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.logs import writers
 from drake_inhand.logs.native import NativeLog, save_native_log
 from drake_inhand.logs.open_log import open_log
-from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.directives import measured_joint_names
 from drake_inhand.sim.replay import prepare_log, run_replay
-from drake_inhand.sim.scenario import estimation_setup, load_scenario
+from drake_inhand.sim.scenario import load_scenario
 from drake_inhand.sim.simulate import run_simulation
 from drake_inhand.systems.sensors import (
     JointSensorConfig,
@@ -119,7 +119,7 @@ def measure(name: str, kind: str, path: Path, period: float | None) -> dict:
 
 
 def _model_joints(scenario) -> list[str]:
-    return EstimatorModel(estimation_setup(scenario)).joint_names
+    return measured_joint_names(scenario.hand.model, scenario.hand.palm_body)
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.model.estimator_model import EstimatorModel
@@ -33,8 +34,6 @@ from drake_inhand.sim.simulation import HAND, build_simulation
 
 def sample(name: str, times: list[float]) -> list[dict]:
     """The simulator's hand–object point contacts at each of ``times`` (s, increasing)."""
-    from pydrake.systems.analysis import Simulator
-
     _, scenario = load_scenario(name)
     if scenario.plant_config.contact_model != "point":
         raise ValueError(f"sim_contacts: {name} simulates {scenario.plant_config.contact_model} "
