@@ -5,59 +5,59 @@ The public API: the estimator as a Drake system, its setup, and what feeds and s
     import drake_inhand as di
     from pydrake.systems.framework import DiagramBuilder
 
-    setup = di.load_setup("my_hand.yaml")
+    setup = di.load_setup("my_hand.yaml")  # or di.load_setup(di.shipped_setup("power_grasp"))
     builder = DiagramBuilder()
     estimator = di.add_inhand_pose_estimator(builder, setup, q=..., v=..., tau=...)
 
 Everything else (the filter's internals, the simulator, the benchmarks) may move between
-releases.
+releases. The names below load on first use, so that ``import drake_inhand.estimation.se3``
+(the maths alone) does not load Drake's systems framework.
 """
 
-from drake_inhand.estimation.estimator_config import TORQUE_KINDS, EstimatorConfig
-from drake_inhand.logs.joint_log import JointLog
-from drake_inhand.logs.joint_map import map_to_model
-from drake_inhand.logs.open_log import open_log
-from drake_inhand.model.setup import (
-    EstimationSetup,
-    InitialEstimate,
-    JointSensing,
-    SetupError,
-    load_setup,
-)
-from drake_inhand.systems.estimate_visualizer import add_estimate_visualizer
-from drake_inhand.systems.estimator import (
-    DIAGNOSTICS,
-    ContactEstimate,
-    EstimatorDiagnostics,
-    InHandPoseEstimator,
-    add_inhand_pose_estimator,
-)
-from drake_inhand.systems.replay_source import LogReplaySource
-from drake_inhand.systems.visualize import start_meshcat
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
+# Public name -> the module that defines it.
+_EXPORTS = {
     # The estimator, a Drake LeafSystem, and the function that adds it to a diagram.
-    "InHandPoseEstimator",
-    "add_inhand_pose_estimator",
-    "ContactEstimate",
-    "EstimatorDiagnostics",
-    "DIAGNOSTICS",
+    "InHandPoseEstimator": "drake_inhand.systems.estimator",
+    "add_inhand_pose_estimator": "drake_inhand.systems.estimator",
+    "ContactEstimate": "drake_inhand.systems.estimator",
+    "EstimatorDiagnostics": "drake_inhand.systems.estimator",
+    "DIAGNOSTICS": "drake_inhand.systems.estimator",
     # Its setup: hand, object, sensing, initial estimate and the filter's settings.
-    "EstimationSetup",
-    "JointSensing",
-    "InitialEstimate",
-    "EstimatorConfig",
-    "TORQUE_KINDS",
-    "load_setup",
-    "SetupError",
+    "EstimationSetup": "drake_inhand.model.setup",
+    "JointSensing": "drake_inhand.model.setup",
+    "InitialEstimate": "drake_inhand.model.setup",
+    "load_setup": "drake_inhand.model.setup",
+    "SetupError": "drake_inhand.model.setup",
+    "EstimatorConfig": "drake_inhand.estimation.estimator_config",
+    "TORQUE_KINDS": "drake_inhand.estimation.estimator_config",
+    # What ships with the package: a setup per built-in scenario, a short sample log.
+    "shipped_setup": "drake_inhand.model.resources",
+    "SAMPLE_LOG": "drake_inhand.model.resources",
     # Logs as sources: native .npz, ROS bags and LCM logs, mapped onto the model's joints.
-    "open_log",
-    "JointLog",
-    "map_to_model",
-    "LogReplaySource",
+    "open_log": "drake_inhand.logs.open_log",
+    "JointLog": "drake_inhand.logs.joint_log",
+    "map_to_model": "drake_inhand.logs.joint_map",
+    "LogReplaySource": "drake_inhand.systems.replay_source",
     # The view: a Meshcat on 127.0.0.1 and the estimate drawn in it.
-    "start_meshcat",
-    "add_estimate_visualizer",
-]
+    "start_meshcat": "drake_inhand.systems.visualize",
+    "add_estimate_visualizer": "drake_inhand.systems.estimate_visualizer",
+}
+
+__all__ = [*_EXPORTS, "__version__"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'drake_inhand' has no attribute '{name}'")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # found directly next time
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -113,3 +113,26 @@ def test_a_users_diagram_adds_the_estimator_in_a_few_lines(estimator):
     assert state.steps == 3 and state.time == pytest.approx(2 * added.setup.estimator.period)
     X_PO = diagram.GetOutputPort("X_PO").Eval(context).reshape(4, 4)
     np.testing.assert_allclose(X_PO, estimator.setup.X_PO_init.GetAsMatrix4(), atol=1e-12)
+
+
+def test_every_public_name_resolves_and_the_maths_loads_without_drake_systems():
+    import subprocess
+    import sys
+
+    import drake_inhand as di
+
+    for name in di.__all__:
+        assert getattr(di, name) is not None, name
+    assert sorted(dir(di)) == sorted(di.__all__)
+    probe = ("import sys, drake_inhand.estimation.filter_step; "
+             "print('pydrake.systems.framework' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True, timeout=120)
+    assert result.stdout.strip() == "False"
+
+
+def test_a_shipped_setup_that_does_not_exist_lists_the_shipped_ones():
+    import drake_inhand as di
+
+    with pytest.raises(FileNotFoundError, match="power_grasp"):
+        di.shipped_setup("no_such_scenario")

@@ -93,3 +93,21 @@ def source_folder(name: str) -> Path:
             f"checkout; {name}/ is regenerated only in a checkout (pip install -e .)"
         )
     return SOURCE_ROOT / name
+
+
+def shipped_setup(name: str) -> Path:
+    """The estimation setup file shipped for the built-in scenario ``name``
+    (``diagrams/setups/<name>.yaml``), to load with ``load_setup`` or copy for another hand.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is none; the message lists the shipped ones.
+    """
+    folder = require_folder(DIAGRAMS_DIR, "diagrams") / "setups"
+    path = folder / f"{name}.yaml"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in folder.glob("*.yaml"))
+        raise FileNotFoundError(f"no estimation setup '{name}' is shipped; the shipped ones "
+                                f"in {folder} are: {', '.join(shipped) or '(none)'}")
+    return path

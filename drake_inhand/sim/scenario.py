@@ -21,6 +21,7 @@ from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
 from drake_inhand.model.setup import EstimationSetup, InitialEstimate, JointSensing
 from drake_inhand.model.typed_yaml import load_typed
 from drake_inhand.systems.sensors import JointSensorConfig
+from drake_inhand.systems.visualize import Camera
 
 # The scenario files: a wheel's package data or the checkout's top-level diagrams/ (see
 # drake_inhand.model.resources).
@@ -104,8 +105,8 @@ class SupportConfig:
 @dc.dataclass
 class CameraConfig:
     # Where the Meshcat camera sits and what it looks at, both in the palm frame P (m).
-    position_P: list[float] = dc.field(default_factory=lambda: [0.32, 0.12, 0.16])
-    target_P: list[float] = dc.field(default_factory=lambda: [0.04, 0.0, 0.0])
+    position_P: list[float] = dc.field(default_factory=lambda: list(Camera.position_P))
+    target_P: list[float] = dc.field(default_factory=lambda: list(Camera.target_P))
 
 
 @dc.dataclass

@@ -98,7 +98,7 @@ def run_diagram(diagram, camera: Camera, end: float, shown: float, name: str, *,
     Returns (simulator, wall time of the run in s, the recording's path or None).
     """
     if meshcat is not None:
-        frame_camera(meshcat, camera.X_WP, camera.position_P, camera.target_P)
+        frame_camera(meshcat, camera)
         if html is not None:
             visualizer.StartRecording()
     simulator = Simulator(diagram)

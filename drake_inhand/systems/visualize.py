@@ -49,8 +49,9 @@ def write_recording(meshcat: Meshcat, visualizer: MeshcatVisualizer, path: Path)
     return path
 
 
-def frame_camera(meshcat: Meshcat, X_WP, p_PC=(0.32, 0.12, 0.16), p_PT=(0.04, 0.0, 0.0)) -> None:
-    """Looks at the grasp: camera at p_PC, target p_PT, both in the palm frame P (m)."""
+def frame_camera(meshcat: Meshcat, camera: Camera) -> None:
+    """Looks at the grasp from ``camera``."""
+    X_WP, p_PC, p_PT = camera.X_WP, camera.position_P, camera.target_P
     meshcat.SetProperty("/Grid", "visible", False)
     meshcat.SetProperty("/Axes", "visible", False)
     # One plain colour: the default gradient turns into a slanted horizon with a tilted camera.
