@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from drake_inhand.estimation.estimator_config import TORQUE_KINDS
 from drake_inhand.evaluation.bench import main as bench_main
 from drake_inhand.evaluation.evaluate import main as evaluate_main
 from drake_inhand.evaluation.plots import plot_run
@@ -14,7 +15,7 @@ from drake_inhand.logs.joint_map import load_joint_map
 from drake_inhand.logs.native import save_native_log
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.logs.trajectory_files import write_csv, write_tum
-from drake_inhand.model.estimator_model import EstimatorModel
+from drake_inhand.model.directives import measured_joint_names
 from drake_inhand.model.setup import SetupError, load_setup
 from drake_inhand.sim.replay import prepare_log, run_replay
 from drake_inhand.sim.scenario import (
@@ -84,10 +85,12 @@ def _replay(args) -> int:
         setup.estimator.period = args.period
     source.estimator.validate(where)
     joint_map = load_joint_map(args.joint_map) if args.joint_map else None
-    joint_names = EstimatorModel(setup).joint_names
-    joint_input_order(setup.joint_names, joint_names, where)  # checks setup.joint_names
-    prepared = prepare_log(log, joint_names, joint_map,
-                           str(args.joint_map) if args.joint_map else "joint map")
+    model_joints = measured_joint_names(setup.hand_model, setup.palm_body)
+    joint_input_order(setup.joint_names, model_joints, where)  # checks setup.joint_names
+    # Indexed columns are the setup's joints in its order; the prepared log is in the model's.
+    prepared = prepare_log(log, model_joints, joint_map,
+                           str(args.joint_map) if args.joint_map else "joint map",
+                           input_joints=setup.joint_names)
     for warning in prepared.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     meshcat = start_meshcat() if (args.meshcat or args.html) else None
@@ -201,7 +204,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "(default ALLEGRO_STATUS)")
     replay.add_argument("--joint-map", type=Path,
                         help="YAML map from log joint names (or indices) to model joints")
-    replay.add_argument("--torque-kind", choices=("actuator", "external"),
+    replay.add_argument("--torque-kind", choices=TORQUE_KINDS,
                         help="what the log's torques are (default: actuator for bags and LCM)")
     replay.add_argument("--period", type=float, help="override the estimator's period (s)")
     _add_view_and_output_options(replay)

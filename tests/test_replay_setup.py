@@ -12,6 +12,8 @@ from drake_inhand.cli import main
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.logs.writers import joint_state_messages, write_allegro_lcm_log, write_ros2_bag
 from drake_inhand.model import resources
+from drake_inhand.model.directives import measured_joint_names
+from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.model.setup import load_setup
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.setup_files import shipped_setup_path, write_setup_files
@@ -52,6 +54,15 @@ def replay(log, tmp_path, capsys, *options) -> tuple[str, str]:
     return out, tum.read_text()
 
 
+def replay_csv(log, tmp_path, capsys, *options) -> tuple[str, str]:
+    """Runs the replay command; (stdout, CSV text: pose, σ, contacts and forces per step)."""
+    csv = tmp_path / "estimate.csv"
+    code = main(["replay", str(log), *options, "--quiet", "--csv", str(csv)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    return out, csv.read_text()
+
+
 def test_replay_with_the_setup_of_a_scenario_estimates_as_the_scenario(tmp_path, capsys):
     log = resources.SAMPLE_LOG
     with_setup, tum_setup = replay(log, tmp_path, capsys, "--setup", str(SETUP))
@@ -77,6 +88,39 @@ def test_replay_with_a_setup_reads_ros2_bags_and_lcm_logs(tmp_path, capsys):
     # No initial estimate in either log: the setup's (the scenario's true pose) starts them.
     np.testing.assert_allclose(estimates[0][0, 1:4], load_setup(SETUP).X_PO_init.translation(),
                                rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["fingertip_grasp", "inhand_rotation", "power_grasp"])
+def test_measured_joint_names_are_the_estimator_models_joints(name):
+    setup = estimation_setup(load_scenario(name)[1])
+    assert (measured_joint_names(setup.hand_model, setup.palm_body)
+            == EstimatorModel(setup).joint_names)
+
+
+def test_logs_are_read_in_the_order_of_the_setups_joint_names(tmp_path, capsys):
+    """A hand driver that reports the thumb first: its setup lists the joints in that order,
+    and an LCM log (indexed columns) and a bag (named columns) in that order estimate as the
+    same samples in model order do."""
+    log = open_log(resources.SAMPLE_LOG)
+    in_model_order = write_allegro_lcm_log(tmp_path / "model_order.lcm", log.t, log.q, log.v,
+                                           log.tau)
+    _, reference = replay_csv(in_model_order, tmp_path, capsys, "--setup", str(SETUP))
+    order = np.roll(np.arange(log.num_joints), 4)  # thumb, index, middle, ring
+    driver_joints = [log.joint_names[j] for j in order]
+    assert driver_joints[0] == "joint_12.0"
+    driver_setup = tmp_path / "thumb_first.yaml"
+    text = SETUP.read_text()
+    driver_setup.write_text(text.replace("joint_names: []",
+                                         f"joint_names: [{', '.join(driver_joints)}]"))
+    assert driver_setup.read_text() != text
+    q, v, tau = log.q[:, order], log.v[:, order], log.tau[:, order]
+    lcm = write_allegro_lcm_log(tmp_path / "thumb_first.lcm", log.t, q, v, tau)
+    bag = write_ros2_bag(tmp_path / "thumb_first", joint_state_messages(
+        log.t, driver_joints, q, v, tau))
+    for path in (lcm, bag):
+        out, csv = replay_csv(path, tmp_path, capsys, "--setup", str(driver_setup))
+        assert "with setup thumb_first" in out
+        assert csv == reference, path
 
 
 @pytest.mark.parametrize("edit, field, message", [

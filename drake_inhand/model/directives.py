@@ -2,15 +2,27 @@
 
 The simulator's plant and the estimator's own model load the same files the same way: the
 hand as model instance ``HAND`` welded by its palm body, the object as model instance
-``OBJECT``, one free body.
+``OBJECT``, one free body. :func:`measured_joint_names` and :func:`model_body_names` parse
+one model alone into a MultibodyPlant without a SceneGraph, for what a setup needs to be
+checked or a log to be mapped, at a fraction of a whole model's cost.
 """
 
 from __future__ import annotations
 
 from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
-from pydrake.multibody.parsing import AddModel, AddWeld, ModelDirective, ModelDirectives
+from pydrake.multibody.parsing import (
+    AddModel,
+    AddWeld,
+    ModelDirective,
+    ModelDirectives,
+    Parser,
+    ProcessModelDirectives,
+)
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
+
+from drake_inhand.model.model_files import configure_parser
 
 HAND = "hand"
 OBJECT = "object"
@@ -33,6 +45,43 @@ def object_directive(object_model: str, object_body: str, X_WO: RigidTransform
     """The directive that adds the object (a model URL), its body free at ``X_WO``."""
     return ModelDirective(add_model=AddModel(
         file=object_model, name=OBJECT, default_free_body_pose={object_body: Transform(X_WO)}))
+
+
+def _parse_alone(model: str, name: str) -> tuple[MultibodyPlant, object]:
+    """A plant (no SceneGraph, not finalized) holding the model file ``model`` alone as
+    model instance ``name``, parsed with this project's package map, and that instance."""
+    plant = MultibodyPlant(time_step=0.0)
+    parser = Parser(plant)
+    configure_parser(parser)
+    ProcessModelDirectives(ModelDirectives(directives=[
+        ModelDirective(add_model=AddModel(file=model, name=name))]), parser)
+    return plant, plant.GetModelInstanceByName(name)
+
+
+def model_body_names(model: str) -> list[str]:
+    """The names of the bodies of the model file ``model`` (a URL), in index order.
+
+    Raises RuntimeError (Drake's parser) when the file cannot be parsed.
+    """
+    plant, instance = _parse_alone(model, "model")
+    return [plant.get_body(index).name() for index in plant.GetBodyIndices(instance)]
+
+
+def measured_joint_names(hand_model: str, palm_body: str) -> list[str]:
+    """The measured joints of the hand model welded by ``palm_body`` (a URL and a body
+    name): its revolute joints in position order, as the estimator's model orders them.
+
+    Raises ValueError listing the hand's bodies when it has no body ``palm_body``, and
+    RuntimeError (Drake's parser) when the file cannot be parsed.
+    """
+    plant, hand = _parse_alone(hand_model, HAND)
+    if not plant.HasBodyNamed(palm_body, hand):
+        bodies = [plant.get_body(index).name() for index in plant.GetBodyIndices(hand)]
+        raise ValueError(f"{hand_model}: no body {palm_body!r} to weld as the palm; the "
+                         f"hand's bodies are {', '.join(bodies)}")
+    plant.WeldFrames(plant.world_frame(), plant.GetBodyByName(palm_body, hand).body_frame())
+    plant.Finalize()
+    return [joint.name() for joint in hand_joints(plant, hand)]
 
 
 def hand_joints(plant, hand_instance) -> list:

@@ -22,6 +22,7 @@ from drake_inhand.sim.scenario import Scenario, estimation_setup
 from drake_inhand.sim.simulate import EstimateLog, run_diagram, scenario_camera
 from drake_inhand.sim.simulation import add_estimator
 from drake_inhand.systems.estimate_visualizer import add_estimate_visualizer
+from drake_inhand.systems.estimator import joint_input_order
 from drake_inhand.systems.replay_source import LogReplaySource
 from drake_inhand.systems.replay_view import add_replay_view
 from drake_inhand.systems.sensors import STAMP_TOLERANCE
@@ -39,17 +40,30 @@ class PreparedLog:
 
 
 def prepare_log(log: JointLog, model_joints: list[str], joint_map: JointMap | None = None,
-                where: str = "joint map") -> PreparedLog:
-    """Maps the joints and checks what the estimator needs.
+                where: str = "joint map", *, input_joints: list[str] | None = None
+                ) -> PreparedLog:
+    """Maps the joints and checks what the estimator needs; the prepared log's columns are
+    in ``model_joints`` order (the estimator's model order, e.g. ``measured_joint_names``).
+
+    ``input_joints`` are the joints a log without names (indexed columns, LCM) holds, in
+    column order: a setup's ``joint_names``, the order its hand driver reports; None or
+    empty: ``model_joints``. Named columns map by name (and ``joint_map``) whatever it is.
 
     Raises ValueError when the log cannot drive the estimator (a model joint missing, no
     torques at all); the message carries every warning found before, so that one run tells
-    everything wrong with a log.
+    everything wrong with a log. SetupError when ``input_joints`` are not the model's joints.
     """
+    input_joints = list(input_joints or model_joints)
+    to_model = joint_input_order(input_joints, model_joints)
     try:
-        mapped = map_to_model(log, model_joints, joint_map, where)
+        mapped = map_to_model(log, input_joints, joint_map, where)
     except ValueError as error:
         raise ValueError(_with_warnings(str(error), log.warnings)) from error
+    if to_model is not None:
+        def pick(array):
+            return None if array is None else array[:, to_model]
+        mapped = dc.replace(mapped, joint_names=list(model_joints), q=pick(mapped.q),
+                            v=pick(mapped.v), tau=pick(mapped.tau))
     warnings = list(mapped.warnings)
     if mapped.tau is None:
         raise ValueError(_with_warnings(
