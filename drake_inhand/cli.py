@@ -205,7 +205,8 @@ def make_parser() -> argparse.ArgumentParser:
     replay.add_argument("--joint-map", type=Path,
                         help="YAML map from log joint names (or indices) to model joints")
     replay.add_argument("--torque-kind", choices=TORQUE_KINDS,
-                        help="what the log's torques are (default: actuator for bags and LCM)")
+                        help="what the log's torques are (default: what a native log records, "
+                        "else the setup's sensing.torque_kind)")
     replay.add_argument("--period", type=float, help="override the estimator's period (s)")
     _add_view_and_output_options(replay)
     replay.add_argument("--tum", type=Path, help="write the estimated X_PO in TUM format")

@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     setup = di.load_setup(args.setup)
     log = di.open_log(args.log)
-    setup.sensing.torque_kind = log.torque_kind  # the log says what its torques are
+    if log.torque_kind is not None:  # a native log records its kind; bags and LCM do not
+        setup.sensing.torque_kind = log.torque_kind
     if log.v is None:  # no velocities: the motion model uses the change of q alone
         log = dataclasses.replace(log, v=np.zeros_like(log.q))
         setup.sensing.sigma_v = np.inf

@@ -42,8 +42,25 @@ def assert_same(log, arrays, atol_t=1e-9):
 def test_ros1_bag_reads_back(tmp_path, arrays):
     path = write_ros1_bag(tmp_path / "run.bag", joint_state_messages(arrays[0], NAMES, *arrays[1:]))
     log = load_joint_state_bag(path)
-    assert log.joint_names == NAMES and log.torque_kind == "actuator"
+    assert log.joint_names == NAMES
     assert_same(log, arrays)
+
+
+def test_bags_and_lcm_logs_state_no_torque_kind_unless_told(tmp_path, arrays):
+    """A JointState's effort and an lcmt_allegro_status's commanded torque do not say what
+    kind of torque they are: the log leaves it unstated (the setup's kind applies on replay)
+    unless the caller states it."""
+    t, q, v, tau = arrays
+    bag = write_ros1_bag(tmp_path / "run.bag", joint_state_messages(t, NAMES, q, v, tau))
+    lcm = write_allegro_lcm_log(tmp_path / "run.lcm", t, q, v, tau)
+    assert load_joint_state_bag(bag).torque_kind is None
+    assert load_allegro_lcm_log(lcm).torque_kind is None
+    for path in (bag, lcm):
+        assert open_log(path).torque_kind is None
+        assert open_log(path, torque_kind="external").torque_kind == "external"
+    assert load_joint_state_bag(bag, torque_kind="external").torque_kind == "external"
+    with pytest.raises(ValueError, match="torque kind 'measured'; expected one of"):
+        open_log(bag, torque_kind="measured")
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])

@@ -123,6 +123,34 @@ def test_logs_are_read_in_the_order_of_the_setups_joint_names(tmp_path, capsys):
         assert csv == reference, path
 
 
+def test_torque_kind_is_the_options_then_a_native_logs_then_the_setups(tmp_path, capsys):
+    external_setup = tmp_path / "external.yaml"
+    text = SETUP.read_text()
+    external_setup.write_text(text.replace("torque_kind: actuator", "torque_kind: external"))
+    assert external_setup.read_text() != text
+    log = open_log(resources.SAMPLE_LOG)
+    assert log.torque_kind == "actuator"
+    bag = write_ros2_bag(tmp_path / "grasp", joint_state_messages(
+        log.t, log.joint_names, log.q, log.v, log.tau))
+    lcm = write_allegro_lcm_log(tmp_path / "grasp.lcm", log.t, log.q, log.v, log.tau)
+    for path in (bag, lcm):
+        _, actuator = replay_csv(path, tmp_path, capsys, "--setup", str(SETUP))
+        _, external = replay_csv(path, tmp_path, capsys, "--setup", str(SETUP),
+                                 "--torque-kind", "external")
+        assert external != actuator
+        # A bag or an LCM log does not say: the setup's kind.
+        assert replay_csv(path, tmp_path, capsys, "--setup", str(external_setup))[1] == external
+        # The option says, before the setup.
+        assert replay_csv(path, tmp_path, capsys, "--setup", str(external_setup),
+                          "--torque-kind", "actuator")[1] == actuator
+    # A native log records its kind (actuator), before the setup's; the option before both.
+    _, native = replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup", str(SETUP))
+    assert replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup",
+                      str(external_setup))[1] == native
+    assert replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup", str(SETUP),
+                      "--torque-kind", "external")[1] != native
+
+
 @pytest.mark.parametrize("edit, field, message", [
     (lambda text: text + "palm_frame: palm_link\n", "palm_frame", "unknown to the schema"),
     (lambda text: text.replace("  sigma_tau:", "  sigma_torque: 0.02\n  sigma_tau:"),

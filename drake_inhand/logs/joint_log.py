@@ -73,10 +73,14 @@ class JointLog(LogSamples):
     """Joint samples from one log file (and topic or channel), as an importer read them.
 
     The fields of :class:`LogSamples`, checked on construction (torque kind; shapes of q, v,
-    tau against t and joint_names), and keyword-only:
+    tau against t and joint_names), the torque kind optional, and the keyword-only fields
+    from ``source`` on:
 
     Attributes
     ----------
+    torque_kind : "actuator" or "external" as in :class:`LogSamples`, or None (the default)
+        when the log does not say what its torques are (ROS bags, LCM logs): the replay then
+        takes the kind of its estimation setup.
     source : where the samples came from, e.g. ``run.bag, topic /joint_states``.
     warnings : what the importer found and how it dealt with it, one sentence each.
     indexed : True when joint_names are indices (an LCM log without names uses "0", "1", …).
@@ -85,15 +89,16 @@ class JointLog(LogSamples):
         resolves only 2.4e-7 s.
     """
 
+    torque_kind: str | None = None
     source: str = dc.field(kw_only=True)
     warnings: list[str] = dc.field(default_factory=list, kw_only=True)
     indexed: bool = dc.field(default=False, kw_only=True)
     time_offset: float = dc.field(default=0.0, kw_only=True)
 
     def __post_init__(self):
-        if self.torque_kind not in TORQUE_KINDS:
+        if self.torque_kind is not None and self.torque_kind not in TORQUE_KINDS:
             raise ValueError(f"{self.source}: torque kind {self.torque_kind!r}; expected one of "
-                             f"{', '.join(TORQUE_KINDS)}")
+                             f"{', '.join(TORQUE_KINDS)} (or None: the log does not say)")
         n, m = len(self.t), len(self.joint_names)
         for name in ("q", "v", "tau"):
             value = getattr(self, name)

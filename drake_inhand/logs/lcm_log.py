@@ -3,9 +3,10 @@
 Read with the PyPI ``lcm`` package's ``EventLog`` and Drake's own ``lcmt_allegro_status``
 type. The message has no joint names: columns are indices "0", "1", …, in the order of
 Drake's Allegro driver (index, middle, ring finger, thumb; 4 joints each). Torque is
-``joint_torque_commanded`` (the actuator torque the driver applied); velocity is
-``joint_velocity_estimated``. Time is ``utime`` unless it is zero everywhere, then the log's
-receive time, with a warning.
+``joint_torque_commanded``; the message does not state its kind, so the JointLog's
+``torque_kind`` is None and the replay takes the setup's (a driver's commanded torque is
+actuator torque, what the shipped setups say). Velocity is ``joint_velocity_estimated``.
+Time is ``utime`` unless it is zero everywhere, then the log's receive time, with a warning.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def is_lcm_log(path: Path) -> bool:
 
 
 def load_allegro_lcm_log(path, channel: str = DEFAULT_CHANNEL) -> JointLog:
-    """The ``lcmt_allegro_status`` messages on ``channel`` as a JointLog (actuator torque).
+    """The ``lcmt_allegro_status`` messages on ``channel`` as a JointLog (torque kind not
+    stated: None).
 
     Raises ValueError naming the file for a file that is not an LCM log, a missing channel
     (the error lists the channels present) or messages that do not decode. A log cut off in
@@ -129,7 +131,7 @@ def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
     offset = int(utime[keep][0])
     log = JointLog(source=source, t=(utime - offset) / 1e6,
                    joint_names=[str(j) for j in range(m)], q=arrays["q"], v=arrays["v"],
-                   tau=arrays["tau"], torque_kind="actuator", warnings=warnings, indexed=True,
+                   tau=arrays["tau"], torque_kind=None, warnings=warnings, indexed=True,
                    time_offset=offset / 1e6)
     log = log.rows(keep)
     log.warnings += time_warnings

@@ -29,8 +29,9 @@ def open_log(path, *, topic: str | None = None, channel: str | None = None,
     """The log at ``path`` as a JointLog.
 
     ``topic`` is for ROS bags, ``channel`` for LCM logs; giving one to another kind of log is
-    an error rather than silently ignored. ``torque_kind`` overrides what the log's torque
-    channel is taken to be (bags: "actuator" unless told; LCM: commanded, i.e. actuator).
+    an error rather than silently ignored. ``torque_kind`` (None: not given) states what the
+    log's torques are, before what the log says: a native log records its kind, a bag or an
+    LCM log states none (``torque_kind`` None, and the replay takes the setup's).
     """
     path = Path(path)
     kind = log_kind(path)

@@ -1,7 +1,9 @@
 """Joint states from ROS bags: ROS 1 ``.bag``, ROS 2 bag directories, ``.mcap`` and ``.db3``.
 
 Reads ``sensor_msgs/msg/JointState`` on one topic through the ``rosbags`` package (no ROS
-installation). Columns follow the joint names in order of first appearance; a message that
+installation). ``effort`` is the joint torque; a JointState does not say of which kind, so
+the JointLog's ``torque_kind`` is None unless the caller states it (the replay then takes the
+setup's). Columns follow the joint names in order of first appearance; a message that
 lacks a joint, or whose velocity or effort array is empty, leaves NaN in its row (the
 estimator rejects and counts such samples) and the JointLog's warnings say how many.
 
@@ -27,10 +29,10 @@ def is_ros_bag(path: Path) -> bool:
             or (path.is_dir() and (path / "metadata.yaml").exists()))
 
 
-def load_joint_state_bag(path, topic: str = DEFAULT_TOPIC, torque_kind: str = "actuator"
+def load_joint_state_bag(path, topic: str = DEFAULT_TOPIC, torque_kind: str | None = None
                          ) -> JointLog:
     """The JointState messages on ``topic`` as a JointLog (``effort`` taken as torque of kind
-    ``torque_kind``).
+    ``torque_kind``; None: not stated).
 
     Raises ValueError naming the file for a file rosbags cannot read, a missing topic (the
     error lists the topics present) or a topic of another message type.
@@ -63,7 +65,7 @@ def load_joint_state_bag(path, topic: str = DEFAULT_TOPIC, torque_kind: str = "a
     return _joint_log(source, messages, torque_kind)
 
 
-def _joint_log(source: str, messages: list, torque_kind: str) -> JointLog:
+def _joint_log(source: str, messages: list, torque_kind: str | None) -> JointLog:
     names: list[str] = []
     for _, message in messages:
         names += [name for name in message.name if name not in names]
