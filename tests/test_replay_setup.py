@@ -2,6 +2,7 @@
 scenarios, and ``drake-inhand replay LOG --setup FILE`` runs on native, ROS 2 and LCM logs
 without a grasp script; a bad setup file is a one-line error naming the file and the field."""
 
+import dataclasses as dc
 import re
 
 import numpy as np
@@ -15,6 +16,7 @@ from drake_inhand.model import resources
 from drake_inhand.model.directives import measured_joint_names
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.model.setup import load_setup
+from drake_inhand.sim.replay import prepare_log, replay_setup
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.setup_files import shipped_setup_path, write_setup_files
 
@@ -149,6 +151,29 @@ def test_torque_kind_is_the_options_then_a_native_logs_then_the_setups(tmp_path,
                       str(external_setup))[1] == native
     assert replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup", str(SETUP),
                       "--torque-kind", "external")[1] != native
+
+
+def test_a_scenario_starts_a_log_without_initial_estimate_at_its_pose_to_the_bit():
+    """The setup's initial estimate goes through roll-pitch-yaw, which moves the power
+    grasp's pose by round-off; a scenario's replay starts at the pose as the scenario gives
+    it, as it did before it carried a setup."""
+    _, scenario = load_scenario("power_grasp")
+    X_PO = scenario.object.X_PO.GetDeterministicValue().GetAsMatrix4()
+    assert not np.array_equal(estimation_setup(scenario).X_PO_init.GetAsMatrix4(), X_PO)
+    log = dc.replace(open_log(resources.SAMPLE_LOG), X_PO_init=None)
+    prepared = prepare_log(log, log.joint_names)
+    _, X_PO_init, _ = replay_setup(scenario, prepared)
+    np.testing.assert_array_equal(X_PO_init.GetAsMatrix4(), X_PO)
+    # A setup's own initial estimate is the setup's.
+    _, X_PO_init, _ = replay_setup(load_setup(SETUP), prepared)
+    np.testing.assert_array_equal(X_PO_init.GetAsMatrix4(),
+                                  load_setup(SETUP).X_PO_init.GetAsMatrix4())
+    # A log's own replaces either.
+    X_PO_log = open_log(resources.SAMPLE_LOG).X_PO_init
+    for source in (scenario, load_setup(SETUP)):
+        _, X_PO_init, _ = replay_setup(source, prepare_log(open_log(resources.SAMPLE_LOG),
+                                                           log.joint_names))
+        np.testing.assert_array_equal(X_PO_init.GetAsMatrix4(), X_PO_log)
 
 
 @pytest.mark.parametrize("edit, field, message", [

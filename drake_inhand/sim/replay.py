@@ -110,15 +110,20 @@ def replay_setup(source: Scenario | EstimationSetup, prepared: PreparedLog
                  ) -> tuple[EstimationSetup, RigidTransform, Camera]:
     """The setup a replay of ``prepared`` runs with, its initial estimate and its camera: a
     setup as given, or the one a scenario carries. The log's own initial estimate, where it
-    has one, replaces the setup's; so does the log's torque kind where it states one (a
+    has one, replaces the setup's (a scenario's is its object's pose as given, to the bit,
+    not through the setup's roll-pitch-yaw); so does the log's torque kind where it states one (a
     native log's recorded kind, or the one its opener was told), and without velocities
     σ_v is infinite."""
     if isinstance(source, Scenario):
         setup, camera = estimation_setup(source), scenario_camera(source)
     else:
         setup, camera = copy.deepcopy(source), Camera()
-    X_PO_init = (setup.X_PO_init if prepared.log.X_PO_init is None
-                 else RigidTransform(prepared.log.X_PO_init))
+    if prepared.log.X_PO_init is not None:
+        X_PO_init = RigidTransform(prepared.log.X_PO_init)
+    elif isinstance(source, Scenario):
+        X_PO_init = source.object.X_PO.GetDeterministicValue()
+    else:
+        X_PO_init = setup.X_PO_init
     if prepared.log.torque_kind is not None:
         setup.sensing.torque_kind = prepared.log.torque_kind
     setup.joint_names = []  # the prepared log is in model joint order
