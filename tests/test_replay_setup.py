@@ -4,6 +4,7 @@ without a grasp script; a bad setup file is a one-line error naming the file and
 
 import dataclasses as dc
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -12,11 +13,12 @@ from pydrake.common.yaml import yaml_dump_typed
 from drake_inhand.cli import main
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.logs.writers import joint_state_messages, write_allegro_lcm_log, write_ros2_bag
+from drake_inhand.model import model_files as models
 from drake_inhand.model import resources
 from drake_inhand.model.directives import measured_joint_names
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.model.setup import load_setup
-from drake_inhand.sim.replay import prepare_log, replay_setup
+from drake_inhand.sim.replay import prepare_log, replay_setup, run_replay
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.setup_files import shipped_setup_path, write_setup_files
 
@@ -174,6 +176,39 @@ def test_a_scenario_starts_a_log_without_initial_estimate_at_its_pose_to_the_bit
         _, X_PO_init, _ = replay_setup(source, prepare_log(open_log(resources.SAMPLE_LOG),
                                                            log.joint_names))
         np.testing.assert_array_equal(X_PO_init.GetAsMatrix4(), X_PO_log)
+
+
+def test_a_model_given_by_a_relative_path_loads_from_the_setups_folder(tmp_path, capsys,
+                                                                      monkeypatch):
+    """A setup file names a copy of the bottle by a path relative to its own folder and is
+    replayed from another folder; a setup built in Python takes a relative path from the
+    current folder. Both estimate as the bottle of the package does."""
+    folder = tmp_path / "my_setup"
+    (folder / "models").mkdir(parents=True)
+    shutil.copy(models.make_package_map().ResolveUrl(
+        "package://drake_inhand_models/objects/bottle.sdf"), folder / "models" / "copy.sdf")
+    text = SETUP.read_text()
+    own = folder / "setup.yaml"
+    own.write_text(text.replace("package://drake_inhand_models/objects/bottle.sdf",
+                                "models/copy.sdf"))
+    assert "object_model: models/copy.sdf" in own.read_text()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert load_setup(own).object_model == (folder / "models" / "copy.sdf").as_uri()
+    _, reference = replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup", str(SETUP))
+    _, copied = replay_csv(resources.SAMPLE_LOG, tmp_path, capsys, "--setup", str(own))
+    assert copied == reference
+
+    monkeypatch.chdir(folder)
+    setup = load_setup(SETUP)
+    setup.object_model = "models/copy.sdf"
+    log = open_log(resources.SAMPLE_LOG)
+    results = [run_replay("power_grasp", source, prepare_log(log, log.joint_names),
+                          progress=False).estimate
+               for source in (load_setup(SETUP), setup)]
+    for name in ("X_PO", "P_pose", "forces"):
+        np.testing.assert_array_equal(getattr(results[1], name), getattr(results[0], name))
 
 
 @pytest.mark.parametrize("edit, field, message", [

@@ -2,12 +2,16 @@
 
 The simulator's plant and the estimator's own model load the same files the same way: the
 hand as model instance ``HAND`` welded by its palm body, the object as model instance
-``OBJECT``, one free body. :func:`measured_joint_names` and :func:`model_body_names` parse
-one model alone into a MultibodyPlant without a SceneGraph, for what a setup needs to be
-checked or a log to be mapped, at a fraction of a whole model's cost.
+``OBJECT``, one free body. A model is named by a URL (``package://``, ``file://``) or a
+plain path, which :func:`model_url` makes a ``file://`` URL. :func:`measured_joint_names`
+and :func:`model_body_names` parse one model alone into a MultibodyPlant without a
+SceneGraph, for what a setup needs to be checked or a log to be mapped, at a fraction of a
+whole model's cost.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
@@ -28,12 +32,21 @@ HAND = "hand"
 OBJECT = "object"
 
 
+def model_url(model: str, folder: str | Path | None = None) -> str:
+    """``model`` as a URL Drake's parser takes: a URL (``package://``, ``file://``) as it is,
+    a plain path as the ``file://`` URL of its absolute path, a relative one taken from
+    ``folder`` (default: the current folder)."""
+    if "://" in model:
+        return model
+    return (Path(folder or ".") / model).resolve().as_uri()
+
+
 def hand_directives(hand_model: str, palm_body: str, object_model: str, object_body: str,
                     X_WP: RigidTransform, X_WO: RigidTransform) -> ModelDirectives:
-    """The hand (a model URL) welded by ``palm_body`` at ``X_WP``, the object free at
+    """The hand (a model URL or path) welded by ``palm_body`` at ``X_WP``, the object free at
     ``X_WO``."""
     return ModelDirectives(directives=[
-        ModelDirective(add_model=AddModel(file=hand_model, name=HAND)),
+        ModelDirective(add_model=AddModel(file=model_url(hand_model), name=HAND)),
         ModelDirective(add_weld=AddWeld(
             parent="world", child=f"{HAND}::{palm_body}", X_PC=Transform(X_WP))),
         object_directive(object_model, object_body, X_WO),
@@ -42,9 +55,10 @@ def hand_directives(hand_model: str, palm_body: str, object_model: str, object_b
 
 def object_directive(object_model: str, object_body: str, X_WO: RigidTransform
                      ) -> ModelDirective:
-    """The directive that adds the object (a model URL), its body free at ``X_WO``."""
+    """The directive that adds the object (a model URL or path), its body free at ``X_WO``."""
     return ModelDirective(add_model=AddModel(
-        file=object_model, name=OBJECT, default_free_body_pose={object_body: Transform(X_WO)}))
+        file=model_url(object_model), name=OBJECT,
+        default_free_body_pose={object_body: Transform(X_WO)}))
 
 
 def _parse_alone(model: str, name: str) -> tuple[MultibodyPlant, object]:
@@ -54,12 +68,12 @@ def _parse_alone(model: str, name: str) -> tuple[MultibodyPlant, object]:
     parser = Parser(plant)
     configure_parser(parser)
     ProcessModelDirectives(ModelDirectives(directives=[
-        ModelDirective(add_model=AddModel(file=model, name=name))]), parser)
+        ModelDirective(add_model=AddModel(file=model_url(model), name=name))]), parser)
     return plant, plant.GetModelInstanceByName(name)
 
 
 def model_body_names(model: str) -> list[str]:
-    """The names of the bodies of the model file ``model`` (a URL), in index order.
+    """The names of the bodies of the model file ``model`` (a URL or path), in index order.
 
     Raises RuntimeError (Drake's parser) when the file cannot be parsed.
     """
@@ -68,8 +82,8 @@ def model_body_names(model: str) -> list[str]:
 
 
 def measured_joint_names(hand_model: str, palm_body: str) -> list[str]:
-    """The measured joints of the hand model welded by ``palm_body`` (a URL and a body
-    name): its revolute joints in position order, as the estimator's model orders them.
+    """The measured joints of the hand model welded by ``palm_body`` (a URL or path and a
+    body name): its revolute joints in position order, as the estimator's model orders them.
 
     Raises ValueError listing the hand's bodies when it has no body ``palm_body``, and
     RuntimeError (Drake's parser) when the file cannot be parsed.

@@ -5,8 +5,10 @@ measured joints, the direction of gravity in the palm frame P, the joint sensors
 torque kind, the initial estimate and the filter's settings. A simulation scenario carries
 one (``sim.scenario.estimation_setup``); a user with a real hand writes one as YAML and loads
 it with :func:`load_setup` (Drake's ``yaml_load_typed``; an unknown key, a wrong type or a
-missing model file is an error naming the file and the field). Units are SI; angles are
-degrees only where a field's name says ``_deg``.
+missing model file is an error naming the file and the field). A model file is a URL
+(``package://`` of this project's packages, ``file://``) or a plain path: relative to the
+setup file's folder in a file, to the current folder in a setup built in Python. Units are
+SI; angles are degrees only where a field's name says ``_deg``.
 """
 
 import dataclasses as dc
@@ -18,6 +20,7 @@ from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS, EstimatorConfig
+from drake_inhand.model.directives import model_url
 from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
 from drake_inhand.model.typed_yaml import load_typed
 
@@ -57,14 +60,14 @@ class InitialEstimate:
 
 @dc.dataclass
 class EstimationSetup:
-    # Model file of the hand (package:// URL or path); its revolute joints are measured.
+    # Model file of the hand (URL or path); its revolute joints are measured.
     hand_model: str = ALLEGRO_URL
     # Body that carries the palm frame P.
     palm_body: str = "palm_link"
     # The measured joints by model name, in the order of the q, v and τ inputs; empty: the
     # model's revolute joints in the order of its positions.
     joint_names: list[str] = dc.field(default_factory=list)
-    # Model file of the grasped object (package:// URL or path), one free body.
+    # Model file of the grasped object (URL or path), one free body.
     object_model: str = "package://drake_inhand_models/objects/bottle.sdf"
     # Name of the object's body; its body frame is the object frame O.
     object_body: str = "bottle"
@@ -82,11 +85,15 @@ class EstimationSetup:
 
 
 def load_setup(path: str | Path) -> EstimationSetup:
-    """Loads and checks a setup file; errors name the file and the field."""
+    """Loads and checks a setup file; errors name the file and the field. A model given as a
+    plain path becomes the ``file://`` URL of its absolute path, a relative one taken from
+    the setup file's folder."""
     path = Path(path)
     if not path.is_file():
         raise SetupError(f"{path}: setup file not found")
     setup = load_typed(EstimationSetup, path, SetupError)
+    setup.hand_model = model_url(setup.hand_model, path.parent)
+    setup.object_model = model_url(setup.object_model, path.parent)
     validate_setup(setup, str(path))
     return setup
 
@@ -136,11 +143,12 @@ def validate_setup(setup: EstimationSetup, where: str) -> None:
 
 
 def check_model_files(setup: EstimationSetup, where: str) -> None:
-    """Every model URL resolves to an existing file; else the error names field and URL."""
+    """Every model URL (or path, from the current folder) resolves to an existing file; else
+    the error names field and URL."""
     package_map = make_package_map()
     for field, url in (("hand_model", setup.hand_model), ("object_model", setup.object_model)):
         try:
-            resolved = Path(package_map.ResolveUrl(url)) if "://" in url else Path(url)
+            resolved = Path(package_map.ResolveUrl(model_url(url)))
         except RuntimeError as error:
             raise SetupError(f"{where}: field '{field}' cannot be resolved: {error}") from error
         if not resolved.is_file():
