@@ -221,8 +221,14 @@ def test_a_model_given_by_a_relative_path_loads_from_the_setups_folder(tmp_path,
      "object_model", "no_such_bottle.sdf"),
     (lambda text: text.replace("package://drake_inhand_allegro/allegro_right_hand.urdf",
                                "/nowhere/hand.urdf"), "hand_model", "/nowhere/hand.urdf"),
+    (lambda text: text.replace("palm_body: palm_link", "palm_body: palm"), "palm_body",
+     "is 'palm', which hand_model package://drake_inhand_allegro/allegro_right_hand.urdf does "
+     "not have; its bodies are palm_link, link_0.0, link_1.0"),
+    (lambda text: text.replace("object_body: bottle", "object_body: cup"), "object_body",
+     "is 'cup', which object_model package://drake_inhand_models/objects/bottle.sdf does not "
+     "have; its bodies are bottle"),
 ], ids=["unknown key", "unknown nested key", "bad joint names", "missing object model",
-        "missing hand model"])
+        "missing hand model", "no such palm body", "no such object body"])
 def test_a_bad_setup_file_is_a_one_line_error_naming_file_and_field(tmp_path, capsys, edit,
                                                                      field, message):
     bad = tmp_path / "bad_setup.yaml"
@@ -235,6 +241,19 @@ def test_a_bad_setup_file_is_a_one_line_error_naming_file_and_field(tmp_path, ca
     assert len(err.strip().splitlines()) == 1, err
     assert re.match(rf"drake-inhand replay: error: {re.escape(str(bad))}: field '{field}'", err)
     assert message in err
+
+
+def test_a_model_file_drake_cannot_parse_is_named_with_its_field(tmp_path, capsys):
+    broken = tmp_path / "broken.sdf"
+    broken.write_text("<sdf version='1.9'><model name='cup'><link name='cup'></model></sdf>\n")
+    bad = tmp_path / "bad_setup.yaml"
+    bad.write_text(SETUP.read_text().replace(
+        "package://drake_inhand_models/objects/bottle.sdf", str(broken)))
+    code = main(["replay", str(resources.SAMPLE_LOG), "--setup", str(bad), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"drake-inhand replay: error: {bad}: field 'object_model': "
+                          f"{broken.as_uri()} cannot be parsed: ")
 
 
 def test_a_missing_setup_file_is_named(tmp_path, capsys):

@@ -20,7 +20,7 @@ from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS, EstimatorConfig
-from drake_inhand.model.directives import model_url
+from drake_inhand.model.directives import model_body_names, model_url
 from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
 from drake_inhand.model.typed_yaml import load_typed
 
@@ -140,6 +140,7 @@ def validate_setup(setup: EstimationSetup, where: str) -> None:
     except ValueError as error:
         raise SetupError(str(error)) from error
     check_model_files(setup, where)
+    check_model_bodies(setup, where)
 
 
 def check_model_files(setup: EstimationSetup, where: str) -> None:
@@ -154,3 +155,20 @@ def check_model_files(setup: EstimationSetup, where: str) -> None:
         if not resolved.is_file():
             raise SetupError(f"{where}: field '{field}': model file {url} not found "
                              f"(resolved to {resolved})")
+
+
+def check_model_bodies(setup: EstimationSetup, where: str) -> None:
+    """The hand model has the body ``palm_body`` and the object model the body
+    ``object_body`` (each model parsed alone); else the error names the field and lists the
+    bodies the model has. A model file Drake cannot parse is an error naming its field."""
+    for field, model_field in (("palm_body", "hand_model"), ("object_body", "object_model")):
+        url, body = getattr(setup, model_field), getattr(setup, field)
+        try:
+            bodies = model_body_names(url)
+        except RuntimeError as error:
+            message = " ".join(str(error).split())
+            raise SetupError(f"{where}: field '{model_field}': {url} cannot be parsed: "
+                             f"{message}") from error
+        if body not in bodies:
+            raise SetupError(f"{where}: field '{field}' is {body!r}, which {model_field} {url} "
+                             f"does not have; its bodies are {', '.join(bodies)}")
