@@ -21,6 +21,7 @@ from drake_inhand.model.setup import load_setup
 from drake_inhand.sim.replay import prepare_log, replay_setup, run_replay
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.setup_files import shipped_setup_path, write_setup_files
+from drake_inhand.systems.estimator import InHandPoseEstimator
 
 SETUP = shipped_setup_path("power_grasp")
 # The sample log's 0.6 s at the power grasp's 50 ms period: steps at 0, 0.05, … 0.6 s.
@@ -254,6 +255,19 @@ def test_a_model_file_drake_cannot_parse_is_named_with_its_field(tmp_path, capsy
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith(f"drake-inhand replay: error: {bad}: field 'object_model': "
                           f"{broken.as_uri()} cannot be parsed: ")
+
+
+def test_the_estimators_setup_is_a_copy():
+    setup = load_setup(SETUP)
+    estimator = InHandPoseEstimator(setup)
+    given = estimator.setup
+    assert yaml_dump_typed(given) == yaml_dump_typed(setup)
+    given.joint_names.append("joint_0.0")
+    given.sensing.torque_kind = "external"
+    given.initial_estimate.sigma_translation = 1.0
+    given.estimator.period = 1.0
+    assert yaml_dump_typed(estimator.setup) == yaml_dump_typed(setup)
+    assert estimator.joint_names == measured_joint_names(setup.hand_model, setup.palm_body)
 
 
 def test_a_missing_setup_file_is_named(tmp_path, capsys):

@@ -275,7 +275,7 @@ class InHandPoseEstimator(LeafSystem):
     @property
     def setup(self) -> EstimationSetup:
         """The setup the estimator was built from (a copy: changing it changes nothing)."""
-        return self._setup
+        return copy.deepcopy(self._setup)
 
     @property
     def model(self) -> EstimatorModel:
