@@ -19,6 +19,13 @@ POSITION_MODELS = ("cartesian", "at_measurement")
 # rule was applied: docs/results.md, "Calibration of Q and R".
 CALIBRATED_K = 3.0
 
+# A joint reading beyond this many times what the hand's model lets the joint do (its
+# velocity limit, its actuators' effort limit) is no reading: 10× (70 rad/s, 150 N·m on the
+# Allegro) is far beyond anything a real hand reports, noise, a back-driven finger or a
+# velocity differentiated across a dropped sample included, and far inside the float range
+# where a damaged message's values (1e6 N·m, −3e307 rad/s) lie.
+PLAUSIBLE_LIMIT_MULTIPLE = 10.0
+
 
 @dc.dataclass
 class TorqueInputConfig:
@@ -123,6 +130,14 @@ class EstimatorConfig:
     # reading with this time constant (s).
     stuck_reading_threshold: float = 0.1
     stuck_reading_time_constant: float = 0.5
+    # A sample with a joint's |v| beyond max_velocity_multiple times the joint's velocity
+    # limit in the hand model (rad/s), or its |τ| beyond max_torque_multiple times its
+    # actuators' effort limit (N·m), is rejected and counted like a NaN sample, the estimate
+    # kept (PLAUSIBLE_LIMIT_MULTIPLE: why 10). 0 or .inf turns a check off, and a joint whose
+    # model states no limit is not checked; a multiple in (0, 1) would reject readings that
+    # the model allows and is refused.
+    max_velocity_multiple: float = PLAUSIBLE_LIMIT_MULTIPLE
+    max_torque_multiple: float = PLAUSIBLE_LIMIT_MULTIPLE
     torque_input: TorqueInputConfig = dc.field(default_factory=TorqueInputConfig)
 
     def validate(self, where: str) -> None:
@@ -161,6 +176,10 @@ class EstimatorConfig:
                 "must be non-negative")
         require(self.stuck_reading_time_constant > 0, "stuck_reading_time_constant",
                 "must be positive")
+        for field in ("max_velocity_multiple", "max_torque_multiple"):
+            value = getattr(self, field)
+            require(value == 0 or value >= 1, field,
+                    f"must be 0 (off), at least 1 or .inf (off), got {value}")
         require(self.torque_input.kind in ("", *TORQUE_KINDS), "torque_input.kind",
                 f"must be '' or one of {TORQUE_KINDS}, got '{self.torque_input.kind}'")
         require(self.torque_input.sign in (1.0, -1.0), "torque_input.sign", "must be +1 or -1")

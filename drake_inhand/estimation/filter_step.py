@@ -35,6 +35,17 @@ from drake_inhand.estimation.measurement import MeasurementModel
 EXPECTED_STEP_FACTOR = 1.5
 
 
+def plausible_bounds(limits, multiple: float) -> np.ndarray:
+    """The largest plausible |reading| per joint: ``multiple`` times each of ``limits`` (m,);
+    inf where nothing is checked (the multiple 0 or inf, or the joint's limit not positive
+    and finite)."""
+    limits = np.asarray(limits, dtype=float)
+    if not 0 < multiple < np.inf:
+        return np.full(limits.shape, np.inf)
+    checked = np.isfinite(limits) & (limits > 0)
+    return np.where(checked, multiple * np.where(checked, limits, 0.0), np.inf)
+
+
 class InHandFilter:
     """The estimator's step function over a FilterState (mutated in place by ``step``).
 
@@ -70,6 +81,16 @@ class InHandFilter:
         self._blas = [lib for lib in ThreadpoolController().lib_controllers
                       if lib.user_api == "blas"]
         self._backend = choose_backend(config)
+        self._velocity_bounds = plausible_bounds(model.joint_velocity_limits,
+                                                 config.max_velocity_multiple)
+        self._torque_bounds = plausible_bounds(model.joint_effort_limits,
+                                               config.max_torque_multiple)
+        # Per value of a sample (q, v, τ stacked), the bound its magnitude must stay below,
+        # so that ``sample_problem`` judges a sample with one test: inf for q (finite values
+        # only), just above the plausible |v| and |τ| (a reading at its bound passes).
+        self._screen_bounds = np.nextafter(np.concatenate((
+            np.full(model.num_joints, np.inf), self._velocity_bounds, self._torque_bounds)),
+            np.inf)
         self.measurement_model = MeasurementModel(model, config, r_q, r_tau,
                                                   model_error_scale, self.force_dim)
         self.contact_manager = ContactManager(model, config, self.force_dim)
@@ -81,17 +102,39 @@ class InHandFilter:
 
     # -- inputs -------------------------------------------------------------------------
     def sample_problem(self, q, v, tau) -> str:
-        """Why a sample cannot be used ('' if it can)."""
+        """Why a sample cannot be used ('' if it can): a shape other than (m,), a value that
+        is not finite, or a joint's |v| or |τ| beyond its plausible bound (``reading_bounds``);
+        the reason names the joint and its value."""
         m = self.model.num_joints
         for name, value in (("q", q), ("v", v), ("tau", tau)):
             if value is None or np.shape(value) != (m,):
                 return f"{name} has shape {np.shape(value)}, expected ({m},)"
-        if np.isfinite(np.sum(q) + np.sum(v) + np.sum(tau)):  # one test for the usual case
+        # One comparison for the usual case: NaN and inf are never below a bound, and q's
+        # bounds are inf (finite values only).
+        if (np.abs(np.concatenate((q, v, tau))) < self._screen_bounds).all():
             return ""
         for name, value in (("q", q), ("v", v), ("tau", tau)):
             if not np.all(np.isfinite(value)):
                 return f"{name} is not finite"
+        for name, value, bounds, unit, multiple, limit, limits in (
+                ("v", v, self._velocity_bounds, "rad/s", self.config.max_velocity_multiple,
+                 "velocity", self.model.joint_velocity_limits),
+                ("tau", tau, self._torque_bounds, "N·m", self.config.max_torque_multiple,
+                 "effort", self.model.joint_effort_limits)):
+            beyond = np.flatnonzero(np.abs(np.asarray(value, dtype=float)) > bounds)
+            if beyond.size:
+                j = beyond[0]
+                return (f"{name}[{j}] ({self.model.joint_names[j]}) is {value[j]:.6g} {unit}, "
+                        f"beyond {multiple:g} × the model's {limit} limit of "
+                        f"{limits[j]:g} {unit}")
         return ""
+
+    @property
+    def reading_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The largest plausible |v| (rad/s) and |τ| (N·m) of each joint, (m,) each: the
+        config's multiples of the model's velocity and effort limits (``plausible_bounds``);
+        inf where nothing is checked. A reading beyond its bound rejects its sample."""
+        return self._velocity_bounds.copy(), self._torque_bounds.copy()
 
     def external_torque(self, v, tau) -> np.ndarray:
         """τ_ext from the input torque; needs the model at the measured q."""

@@ -43,6 +43,10 @@ class GraspGeometry(Protocol):
     # Per link: does a contact there load a joint (False for links welded to the palm).
     link_is_felt: list[bool]
     joint_damping: np.ndarray  # (m,) N·m·s/rad
+    # What the model lets each joint do, for the plausibility check of readings
+    # (``EstimatorConfig.max_velocity_multiple``, ``max_torque_multiple``); inf: no limit.
+    joint_velocity_limits: np.ndarray  # (m,) rad/s, the joint's speed limit
+    joint_effort_limits: np.ndarray  # (m,) N·m, its actuators' effort limit
     # Links whose only collision shape is a sphere: centre in L and radius (m).
     link_spheres: dict[int, tuple[np.ndarray, float]]
     # Links whose only collision shape is a box: the box's axes in L (columns).

@@ -47,6 +47,16 @@ def _apply(X: RigidTransform, p: np.ndarray) -> np.ndarray:
     return X34[:, :3] @ p + X34[:, 3]
 
 
+def _joint_effort_limits(plant, hand, joints) -> np.ndarray:
+    """(m,) per joint of ``joints``, the summed effort limits (N·m) of the hand's actuators
+    that drive it (Drake lets a joint have several); inf for a joint without one."""
+    efforts = {joint.index(): [] for joint in joints}
+    for index in plant.GetJointActuatorIndices(hand):
+        actuator = plant.get_joint_actuator(index)
+        efforts.get(actuator.joint().index(), []).append(actuator.effort_limit())
+    return np.array([sum(limits) if limits else np.inf for limits in efforts.values()])
+
+
 class EstimatorModel:
     """Hand (welded, P at the origin) + free object in a plant with a SceneGraph.
 
@@ -75,6 +85,13 @@ class EstimatorModel:
         self.joint_names = [joint.name() for joint in joints]
         self._hand = hand
         self.joint_damping = np.array([joint.default_damping() for joint in joints])
+        # What the model lets each measured joint do, for the filter's plausibility check of
+        # readings: its speed (the larger of |lower| and |upper| velocity limit, rad/s) and
+        # the effort limit of the actuators that drive it (N·m); inf where the model has none.
+        self.joint_velocity_limits = np.array([
+            max(abs(joint.velocity_lower_limits()[0]), abs(joint.velocity_upper_limits()[0]))
+            for joint in joints])
+        self.joint_effort_limits = _joint_effort_limits(plant, hand, joints)
         self._object_body = plant.GetBodyByName(setup.object_body,
                                                 plant.GetModelInstanceByName(OBJECT))
         links = collision_bodies(plant, scene_graph, hand)

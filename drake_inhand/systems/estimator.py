@@ -137,9 +137,10 @@ class InHandPoseEstimator(LeafSystem):
 
     Each period it predicts the object's motion from the fingers' (eq. 6), corrects with the
     joint position and torque models (eqs. 7–13), and drops and adds contacts (eqs. 21–25).
-    A sample that is NaN, infinite or of the wrong size is rejected and counted; the estimate
-    is kept. State: one abstract FilterState of variable size: the pose error (6) and per
-    contact its surface position (2) and force (3 with the hard-finger model, else 1).
+    A sample that is NaN, infinite, implausible (``EstimatorConfig.max_velocity_multiple``)
+    or of the wrong size is rejected and counted; the estimate is kept. State: one abstract
+    FilterState of variable size: the pose error (6) and per contact its surface position (2)
+    and force (3 with the hard-finger model, else 1).
 
     Drake's system contract holds: everything that changes lives in the Context. The filter
     and its model's scratch (a diagram context, cached poses, collision filters) are a cache
