@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_inhand.estimation.se3 import log_so3
+from drake_inhand.logs.atomic_files import atomic_output
 
 AXES = ("x", "y", "z")
 COLOURS = ("tab:red", "tab:green", "tab:blue")
@@ -26,7 +27,8 @@ def displacements(X: np.ndarray, X_0: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def plot_run(path, t, X_PO, P_pose, num_contacts, forces, link_names, *, truth_t=None,
              X_PO_true=None, title: str = "") -> Path:
-    """Writes the figure to ``path`` (PNG) with matplotlib's Agg backend.
+    """Writes the figure to ``path`` as PNG with matplotlib's Agg backend, whatever its
+    suffix (no suffix is added), atomically (the folder created if missing); returns ``path``.
 
     ``t`` (N,), ``X_PO`` (N, 4, 4), ``P_pose`` (N, 6, 6) and ``forces`` (N, L) are the
     estimates; ``truth_t`` (M,), ``X_PO_true`` (M, 4, 4) the truth, if known.
@@ -74,7 +76,9 @@ def plot_run(path, t, X_PO, P_pose, num_contacts, forces, link_names, *, truth_t
         figure.suptitle(title)
     figure.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    try:
+        with atomic_output(path, suffix=".png") as temporary:
+            figure.savefig(temporary, dpi=110, format="png")
+    finally:
+        plt.close(figure)
     return path

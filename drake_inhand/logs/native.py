@@ -59,6 +59,7 @@ import os
 import numpy as np
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS
+from drake_inhand.logs.atomic_files import atomic_output
 from drake_inhand.logs.joint_log import LogSamples
 from drake_inhand.logs.npz_archive import (
     open_npz,
@@ -78,6 +79,9 @@ FORMAT_VERSION = 1
 
 SUPPORTED_VERSIONS = (1,)
 """Versions :func:`load_native_log` reads."""
+
+MAX_SEED = 2**63 - 1
+"""Largest seed a log stores: the key ``seed`` is int64."""
 
 
 ROTATION_TOLERANCE = 1e-6
@@ -115,10 +119,13 @@ class NativeLog(LogSamples):
 
 
 def save_native_log(path, log):
-    """Validate ``log`` and write it to ``path`` (exactly that name; no suffix is added).
+    """Validate ``log`` and write it to ``path`` (exactly that name; no suffix is added;
+    the folder is created if missing).
 
-    The file is written to a temporary name beside ``path`` and renamed, so an interrupted
-    save never leaves a truncated log under ``path``.
+    The file is written to a temporary beside ``path`` and renamed over it
+    (:func:`~drake_inhand.logs.atomic_files.atomic_output`), so an existing file is only
+    ever replaced whole, and an interrupted save (an exception, or ``SystemExit`` from a
+    signal handler) removes its temporary and leaves ``path`` as it was.
 
     Raises
     ------
@@ -127,6 +134,9 @@ def save_native_log(path, log):
     """
     where = os.fspath(path)
     log = _checked(log, where, source="field")
+    if not -(MAX_SEED + 1) <= log.seed <= MAX_SEED:
+        raise ValueError(f"{where}: field 'seed' is {log.seed}; expected an integer that fits "
+                         f"in int64 (-2**63 ≤ seed ≤ {MAX_SEED})")
     arrays = {
         "format": np.array(FORMAT_NAME),
         "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
@@ -146,14 +156,8 @@ def save_native_log(path, log):
     if log.in_contact is not None:
         arrays["contact_link_names"] = string_array(log.contact_link_names)
         arrays["in_contact"] = log.in_contact
-    temporary = where + ".partial"
-    try:
-        with open(temporary, "wb") as file:
-            np.savez_compressed(file, **arrays)
-        os.replace(temporary, where)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
+    with atomic_output(where) as temporary, open(temporary, "wb") as file:
+        np.savez_compressed(file, **arrays)
 
 
 def load_native_log(path):

@@ -3,6 +3,9 @@
 TUM (the TUM RGB-D benchmark's format, read by evo and most SLAM tools): one line per pose,
 ``t tx ty tz qx qy qz qw``, t in s, translation in m, unit quaternion with w last; here the
 pose is X_PO, the object frame O in the palm frame P.
+
+Both writers write atomically (:func:`~drake_inhand.logs.atomic_files.atomic_output`): an
+existing file is replaced whole or not at all, and the folder is created if missing.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.math import RotationMatrix
+
+from drake_inhand.logs.atomic_files import atomic_output
 
 
 def _quaternions_xyzw(X: np.ndarray) -> np.ndarray:
@@ -25,20 +30,19 @@ def _quaternions_xyzw(X: np.ndarray) -> np.ndarray:
 
 
 def write_tum(path, t: np.ndarray, X_PO: np.ndarray) -> Path:
-    """t (N,) in s, X_PO (N, 4, 4)."""
+    """Writes t (N,) in s and X_PO (N, 4, 4) to ``path``; returns ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     rows = np.column_stack([t, X_PO[:, :3, 3], _quaternions_xyzw(X_PO)])
-    np.savetxt(path, rows, fmt=["%.9f"] + ["%.9g"] * 7,
-               header="t tx ty tz qx qy qz qw (X_PO: object O in palm P; s, m)")
+    with atomic_output(path) as temporary:
+        np.savetxt(temporary, rows, fmt=["%.9f"] + ["%.9g"] * 7,
+                   header="t tx ty tz qx qy qz qw (X_PO: object O in palm P; s, m)")
     return path
 
 
 def write_csv(path, t, X_PO, P_pose, link_names, in_contact, forces, force_sigmas) -> Path:
     """Time, pose, its 1σ (from the 6x6 covariance of [δp, δθ] in P) and per link the
-    contact flag, normal force and its 1σ; one row per estimate."""
+    contact flag, normal force and its 1σ; one row per estimate. Returns ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     sigmas = np.sqrt(np.maximum(np.diagonal(P_pose, axis1=1, axis2=2), 0.0))
     header = (["t_s", "p_PO_x_m", "p_PO_y_m", "p_PO_z_m", "q_PO_x", "q_PO_y", "q_PO_z",
                "q_PO_w", "sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_rx_rad", "sigma_ry_rad",
@@ -46,7 +50,7 @@ def write_csv(path, t, X_PO, P_pose, link_names, in_contact, forces, force_sigma
               + [f"{link}_{column}" for link in link_names
                  for column in ("contact", "force_N", "force_sigma_N")])
     quaternions = _quaternions_xyzw(X_PO)
-    with open(path, "w", newline="") as file:
+    with atomic_output(path) as temporary, open(temporary, "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(header)
         for k in range(len(t)):

@@ -32,6 +32,11 @@ DIAGRAMS_DIR = resources.DIAGRAMS_DIR
 # Strict "hydroelastic" fails on the hand's rigid–rigid pairs (palm and thumb base).
 CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
 
+# Longest simulated duration (s) a run may ask for (scenario `duration`, `--duration`): over
+# 100 times the shipped scenarios' 2.5–4.5 s, and a run keeps every 1 ms sample in memory
+# (~1.5 MB per simulated second, ~1 GB at this limit).
+MAX_DURATION = 600.0
+
 
 def _default_plant_config() -> MultibodyPlantConfig:
     # SAP is the only discrete solver that honours the joints' PD controllers (docs/design.md,

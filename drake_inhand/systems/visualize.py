@@ -15,6 +15,8 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform
 
+from drake_inhand.logs.atomic_files import write_text_atomically
+
 CAMERA_ZOOM = 2.2
 
 
@@ -40,13 +42,11 @@ def add_meshcat_visualizer(builder, scene_graph, meshcat: Meshcat) -> MeshcatVis
 
 
 def write_recording(meshcat: Meshcat, visualizer: MeshcatVisualizer, path: Path) -> Path:
-    """Publishes the recorded animation and writes Meshcat's self-contained HTML page."""
+    """Publishes the recorded animation and writes Meshcat's self-contained HTML page to
+    ``path``, atomically (the folder created if missing); returns ``path``."""
     visualizer.StopRecording()
     visualizer.PublishRecording()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(meshcat.StaticHtml())
-    return path
+    return write_text_atomically(path, meshcat.StaticHtml())
 
 
 def frame_camera(meshcat: Meshcat, camera: Camera) -> None:
