@@ -146,9 +146,10 @@ def test_velocity_free_log_replays_on_joint_positions_and_torques(recorded, tmp_
     assert np.isfinite(out.estimate.X_PO).all() and out.estimate.in_contact[-1].sum() >= 3
 
 
-def test_nan_samples_are_rejected_and_counted(recorded):
+def test_nan_samples_are_dropped_and_each_tick_takes_the_newest_good_one(recorded):
     """NaN samples off and on the estimator's 10 ms ticks, some after its last good step:
-    each one a step lands on is rejected and counted, in the final count too."""
+    they are dropped and counted, a tick on one takes the good sample before it, and the
+    last estimate is the last good sample's."""
     scenario, result, _ = recorded
     log = from_native(result.log, "native")
     q = log.q.copy()
@@ -157,13 +158,19 @@ def test_nan_samples_are_rejected_and_counted(recorded):
     log = dc.replace(log, q=q)
     prepared = prepare_log(log, log.joint_names)
     assert any(f"{len(bad)} of {log.num_samples} samples have NaN or infinite model-joint values "
-               "(first: sample 103, in q); the estimator rejects and counts those it steps on"
-               in w for w in prepared.warnings)
+               "(first: sample 103, in q); they are dropped: each estimator tick takes the "
+               "newest sample before it that has none" in w for w in prepared.warnings)
+    assert prepared.log.num_samples == log.num_samples - len(bad)
     out = run_replay(SCENARIO, copy.deepcopy(scenario), prepared, progress=False)
     ticks = np.rint(np.arange(0.0, 1.1 + 1e-9, 0.01) * 1000).astype(int)
     stepped_on = np.intersect1d(ticks, bad)
     assert len(stepped_on) >= 8 and stepped_on[-1] == log.num_samples - 1
-    assert out.summary()["estimator"]["rejected_samples"] == len(stepped_on)
+    summary = out.summary()
+    assert summary["samples_dropped"] == len(bad)
+    assert summary["estimator"]["rejected_samples"] == 0
+    used = np.rint(out.log_times * 1000).astype(int)
+    assert not np.isin(used, bad).any() and used[-1] == 1049
+    assert np.isin(stepped_on[stepped_on < 1050] - 1, used).all()
     assert np.isfinite(out.estimate.X_PO).all()
 
 

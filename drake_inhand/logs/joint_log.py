@@ -6,8 +6,8 @@ every importer returns and the replay consumes; the native format's
 :class:`~drake_inhand.logs.native.NativeLog` is the same samples with the run's seed.
 
 Columns a sample lacks (a joint missing from a message, an empty velocity array) are NaN: the
-estimator rejects and counts such samples, the importer's warning says how many. A field
-absent from the whole log is ``None``.
+replay drops such samples (``sim.replay.prepare_log``, which counts them), the importer's
+warning says how many. A field absent from the whole log is ``None``.
 
 Frames: O object, P palm (monogram notation). Units: s, rad, rad/s, N·m, m.
 """

@@ -108,12 +108,12 @@ def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
         k = changes[0]
         warnings.append(f"{source}: num_joints changes {len(changes)} time(s) (first at "
                         f"message {k}: {counts[k - 1]} -> {counts[k]}); a sample without every "
-                        f"model joint is rejected")
+                        f"model joint is dropped from the replay")
     if empty["q"] == n:
         raise ValueError(f"{source}: no message has joint_position_measured values")
     if empty["q"]:
         warnings.append(f"{source}: {empty['q']} of {n} messages have an empty "
-                        f"joint_position_measured; their samples are rejected")
+                        f"joint_position_measured; the replay drops their samples")
     for key, label in (("v", "velocities"), ("tau", "torques")):
         if empty[key] == n:
             arrays[key] = None
@@ -121,7 +121,7 @@ def _joint_log(source: str, messages: list, warnings: list[str]) -> JointLog:
                             f"{label}")
         elif empty[key]:
             warnings.append(f"{source}: {empty[key]} of {n} messages have an empty "
-                            f"{fields[key]}; their samples are rejected")
+                            f"{fields[key]}; the replay drops their samples")
     utime = np.array([message.utime for _, message in messages], dtype=np.int64)  # µs
     if np.all(utime == 0):
         utime = np.array([timestamp for timestamp, _ in messages], dtype=np.int64)

@@ -5,7 +5,8 @@ installation). ``effort`` is the joint torque; a JointState does not say of whic
 the JointLog's ``torque_kind`` is None unless the caller states it (the replay then takes the
 setup's). Columns follow the joint names in order of first appearance; a message that
 lacks a joint, or whose velocity or effort array is empty, leaves NaN in its row (the
-estimator rejects and counts such samples) and the JointLog's warnings say how many.
+replay drops such samples, so that each estimator tick takes the newest complete one before
+it) and the JointLog's warnings say how many.
 
 Time: the header stamp, unless every stamp is zero (publishers that never set it), in which
 case the bag's record time is used, with a warning.
@@ -104,18 +105,18 @@ def _joint_log(source: str, messages: list, torque_kind: str | None) -> JointLog
             f"{source}: the joint set changes {len(joint_sets) - 1} time(s) (first at message "
             f"{k}: {len(before)} -> {len(joints)} joints"
             + (f", without {', '.join(missing)}" if missing else "")
-            + "); a sample without every model joint is rejected")
+            + "); a sample without every model joint is dropped from the replay")
     if malformed:
         k, field, got, want = malformed[0]
         warnings.append(f"{source}: {len(malformed)} arrays have the wrong length (first: "
                         f"message {k}, {field} has {got} values for {want} names); those "
-                        f"values are NaN and their samples are rejected")
+                        f"values are NaN and the replay drops their samples")
     if empty["position"] == n:
         raise ValueError(f"{source}: no message has position values (JointState.position is "
                          f"empty in all {n}); joint positions are what the estimator needs first")
     if empty["position"]:
         warnings.append(f"{source}: {empty['position']} of {n} messages have an empty position "
-                        f"array; their samples are rejected")
+                        f"array; the replay drops their samples")
     fields = {}
     for field, label in (("velocity", "velocities"), ("effort", "torques")):
         if empty[field] == n:
@@ -126,7 +127,7 @@ def _joint_log(source: str, messages: list, torque_kind: str | None) -> JointLog
             fields[field] = arrays[field]
             if empty[field]:
                 warnings.append(f"{source}: {empty[field]} of {n} messages have an empty "
-                                f"{field} array; their samples are rejected")
+                                f"{field} array; the replay drops their samples")
     if np.all(stamps == 0):
         stamps = record
         warnings.append(f"{source}: every header stamp is zero; using the bag's record times")

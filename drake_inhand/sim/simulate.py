@@ -126,6 +126,10 @@ def manipulation_start(scenario: Scenario) -> float:
     return 0.0
 
 
+class NoEstimateError(ValueError):
+    """The estimator took no step in a run: no tick had a usable sample."""
+
+
 @dc.dataclass
 class EstimateLog:
     """The estimator's outputs at each of its steps (rows before the first step dropped)."""
@@ -144,7 +148,11 @@ class EstimateLog:
     def from_loggers(cls, loggers, context, estimator) -> EstimateLog:
         """The logged outputs, and the estimator's outputs at the end (``context``, the root
         context): a logger publishes before the updates due at its time, so the last step's
-        estimate is in no log."""
+        estimate is in no log.
+
+        Raises NoEstimateError (a ValueError) when the estimator took no step: every sample
+        its ticks saw was rejected (NaN, infinite or implausible), so there is no estimate.
+        """
         estimator_context = estimator.GetMyContextFromRoot(context)
         data = {key: np.vstack([logger.FindLog(context).data().T,
                                 estimator.GetOutputPort(key).Eval(estimator_context)])
@@ -152,6 +160,12 @@ class EstimateLog:
         diagnostics = {name: data["diagnostics_vector"][:, i]
                        for i, name in enumerate(DIAGNOSTICS)}
         keep = np.flatnonzero(np.isfinite(diagnostics["time"]))
+        if len(keep) == 0:
+            rejected = int(diagnostics["rejected_samples"][-1])
+            raise NoEstimateError(
+                f"the estimator took no step: no tick of its period had a usable sample "
+                f"({rejected} rejected as NaN, infinite or implausible), so there is no "
+                f"estimate")
         # One row per filter step, its last: the logger publishes at its own period, and
         # samples rejected after the step are counted only in later rows of the same step.
         times = diagnostics["time"][keep]

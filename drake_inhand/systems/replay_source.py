@@ -13,7 +13,11 @@ class LogReplaySource(LeafSystem):
 
     Simulation time 0 is the log's first sample; ``sample_time`` is the sample's stamp on
     that clock, so a consumer stepping faster than the log sees a repeated stamp rather than
-    an invented sample. Timing may be irregular; the stamps must increase strictly.
+    an invented sample. Timing may be irregular; the stamps must increase strictly. The
+    source replays the stamps it is given: a diagram stepping at a period steps through a
+    long gap tick by tick, so ``sim.replay`` gives it a timeline with long gaps shortened
+    (``sim.replay_timeline``), and a source holding samples with NaN hands them on as they
+    are (``prepare_log`` drops them first, so that a tick takes the newest good one).
 
     .. pydrake_system::
         name: LogReplaySource
