@@ -1,15 +1,16 @@
 """Log joints onto model joints: by name where they match, by a YAML joint map otherwise.
 
-A joint map file (loaded with ``yaml_load_typed``)::
+A joint map file::
 
-    # log joint (name, or index "0", "1", … for logs without names) -> model joint
+    # log joint (name, or column index 0, 1, … for logs without names) -> model joint
     joints:
-      "0": joint_0.0
-      "1": joint_1.0
+      0: joint_0.0
+      1: joint_1.0
 
-Log joints whose names match model joints map by name, and a map's entries add to (or
-override) those; every model joint must be covered. A log without names (LCM) and without a
-map, with exactly as many joints as the model, takes them in model order, which is Drake's
+An index may be written as an integer (``0:``) or a string (``"0":``), which are the same
+log joint. Log joints whose names match model joints map by name, and a map's entries add to
+(or override) those; every model joint must be covered. A log without names (LCM) and without
+a map, with exactly as many joints as the model, takes them in model order, which is Drake's
 Allegro driver order for the Allegro model.
 """
 
@@ -18,32 +19,68 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydrake.common.yaml import yaml_load_typed
 
+from drake_inhand.estimation.yaml_checks import STRING_OR_INDEX_KEYS, read_yaml
 from drake_inhand.logs.joint_log import JointLog
 
 
 @dc.dataclass
 class JointMap:
-    # Log joint name (or index as a string) -> model joint name.
+    # Log joint name (or column index as a string, "0") -> model joint name.
     joints: dict[str, str] = dc.field(default_factory=dict)
 
 
+# libyaml's loader when PyYAML has it; the text is checked by read_yaml first.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_SHAPE = ("a 'joints' mapping of log joint (name, or column index 0, 1, …) to model joint, "
+          "e.g. 'joints: {0: joint_0.0}'")
+
+
 def load_joint_map(path) -> JointMap:
+    """The joint map in the YAML file ``path``: one field, ``joints``, a mapping of log joint
+    (a name, or a column index as an integer >= 0 or a string) to model joint name, each
+    model joint at most once; an integer index becomes its string (``0`` is ``"0"``).
+
+    Raises FileNotFoundError for a missing file and ValueError (one line naming the file and
+    the line or field) for any other: the checks of ``estimation.yaml_checks.read_yaml``, any
+    other field, a ``joints`` that is not a mapping of names, a log joint given twice.
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"{path}: joint map file does not exist")
+    text = read_yaml(path, ValueError, key_tags=STRING_OR_INDEX_KEYS,
+                     describe="not a joint map")
     try:
-        joint_map = yaml_load_typed(schema=JointMap, filename=str(path), defaults=JointMap())
-    except (RuntimeError, yaml.YAMLError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not a joint map (expected a 'joints' mapping of log joint "
-                         f"to model joint): {error}") from error
-    targets = list(joint_map.joints.values())
+        data = yaml.load(text, Loader=_LOADER)
+    except yaml.YAMLError as error:  # a tag the safe loader cannot build, e.g. '!Foo'
+        raise ValueError(f"{path}: not a joint map: {' '.join(str(error).split())}") from error
+
+    def fail(detail: str):
+        raise ValueError(f"{path}: not a joint map: {detail}; expected {_SHAPE}")
+
+    unknown = [str(key) for key in data if key != "joints"]
+    if unknown:
+        fail(f"unknown field {', '.join(map(repr, unknown))}")
+    entries = data.get("joints", {})
+    if not isinstance(entries, dict):
+        kind = "a list" if isinstance(entries, list) else repr(entries)
+        fail(f"field 'joints' is {kind}")
+    joints: dict[str, str] = {}
+    for key, target in entries.items():
+        if isinstance(key, int) and key < 0:
+            fail(f"field 'joints' has the index {key}; a column index is >= 0")
+        name = str(key)
+        if name in joints:
+            fail(f"field 'joints' gives log joint {name!r} twice (as {name} and \"{name}\")")
+        if not isinstance(target, str) or not target:
+            fail(f"field 'joints.{name}' is {target!r}, not a model joint name")
+        joints[name] = target
+    targets = list(joints.values())
     duplicates = sorted({name for name in targets if targets.count(name) > 1})
     if duplicates:
         raise ValueError(f"{path}: field 'joints' maps several log joints onto "
                          f"{', '.join(duplicates)}")
-    return joint_map
+    return JointMap(joints)
 
 
 def _names(names) -> str:

@@ -3,10 +3,10 @@
 The simulator's plant and the estimator's own model load the same files the same way: the
 hand as model instance ``HAND`` welded by its palm body, the object as model instance
 ``OBJECT``, one free body. A model is named by a URL (``package://``, ``file://``) or a
-plain path, which :func:`model_url` makes a ``file://`` URL. :func:`measured_joint_names`
-and :func:`model_body_names` parse one model alone into a MultibodyPlant without a
-SceneGraph, for what a setup needs to be checked or a log to be mapped, at a fraction of a
-whole model's cost.
+plain path, which :func:`model_url` makes a ``file://`` URL.
+:func:`measured_joint_names`, :func:`joint_position_limits` and :func:`model_body_names` parse
+one model alone into a MultibodyPlant without a SceneGraph, for what a setup or scenario
+needs to be checked or a log to be mapped, at a fraction of a whole model's cost.
 """
 
 from __future__ import annotations
@@ -88,6 +88,22 @@ def measured_joint_names(hand_model: str, palm_body: str) -> list[str]:
     Raises ValueError listing the hand's bodies when it has no body ``palm_body``, and
     RuntimeError (Drake's parser) when the file cannot be parsed.
     """
+    _, joints = _welded_hand_joints(hand_model, palm_body)
+    return [joint.name() for joint in joints]
+
+
+def joint_position_limits(hand_model: str, palm_body: str) -> dict[str, tuple[float, float]]:
+    """The position limits (lower, upper) in rad of the measured joints of the hand model
+    welded by ``palm_body``, by joint name in the order of :func:`measured_joint_names`;
+    ``(-inf, inf)`` for a joint the model gives no limits. Raises as that function does."""
+    _, joints = _welded_hand_joints(hand_model, palm_body)
+    return {joint.name(): (float(joint.position_lower_limits()[0]),
+                           float(joint.position_upper_limits()[0])) for joint in joints}
+
+
+def _welded_hand_joints(hand_model: str, palm_body: str) -> tuple[MultibodyPlant, list]:
+    """The finalized plant of the hand alone welded by ``palm_body``, and its measured joints
+    (the plant keeps them alive)."""
     plant, hand = _parse_alone(hand_model, HAND)
     if not plant.HasBodyNamed(palm_body, hand):
         bodies = [plant.get_body(index).name() for index in plant.GetBodyIndices(hand)]
@@ -95,7 +111,7 @@ def measured_joint_names(hand_model: str, palm_body: str) -> list[str]:
                          f"hand's bodies are {', '.join(bodies)}")
     plant.WeldFrames(plant.world_frame(), plant.GetBodyByName(palm_body, hand).body_frame())
     plant.Finalize()
-    return [joint.name() for joint in hand_joints(plant, hand)]
+    return plant, hand_joints(plant, hand)
 
 
 def hand_joints(plant, hand_instance) -> list:

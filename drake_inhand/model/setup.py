@@ -22,7 +22,7 @@ from pydrake.math import RigidTransform
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS, EstimatorConfig
 from drake_inhand.model.directives import model_body_names, model_url
 from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
-from drake_inhand.model.typed_yaml import load_typed
+from drake_inhand.model.typed_yaml import fixed_pose, load_typed
 
 
 class SetupError(ValueError):
@@ -85,11 +85,12 @@ class EstimationSetup:
 
 
 def load_setup(path: str | Path) -> EstimationSetup:
-    """Loads and checks a setup file; errors name the file and the field. A model given as a
-    plain path becomes the ``file://`` URL of its absolute path, a relative one taken from
+    """Loads and checks a setup file; errors name the file and the field or line (the YAML
+    checks of ``model.typed_yaml.load_typed``, then :func:`validate_setup`). A model given as
+    a plain path becomes the ``file://`` URL of its absolute path, a relative one taken from
     the setup file's folder."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise SetupError(f"{path}: setup file not found")
     setup = load_typed(EstimationSetup, path, SetupError)
     setup.hand_model = model_url(setup.hand_model, path.parent)
@@ -129,8 +130,7 @@ def validate_setup(setup: EstimationSetup, where: str) -> None:
     _require(sensing.torque_kind in TORQUE_KINDS, where, "sensing.torque_kind",
              f"must be one of {TORQUE_KINDS}, got '{sensing.torque_kind}'")
     initial = setup.initial_estimate
-    X_PO = initial.X_PO.GetDeterministicValue()
-    _require(_finite(X_PO.GetAsMatrix4()), where, "initial_estimate.X_PO", "must be finite")
+    fixed_pose(initial.X_PO, where, "initial_estimate.X_PO", SetupError)
     for field in ("sigma_translation", "sigma_rotation_deg"):
         value = getattr(initial, field)
         _require(math.isfinite(value) and value > 0, where, f"initial_estimate.{field}",
@@ -146,29 +146,47 @@ def validate_setup(setup: EstimationSetup, where: str) -> None:
 def check_model_files(setup: EstimationSetup, where: str) -> None:
     """Every model URL (or path, from the current folder) resolves to an existing file; else
     the error names field and URL."""
-    package_map = make_package_map()
-    for field, url in (("hand_model", setup.hand_model), ("object_model", setup.object_model)):
-        try:
-            resolved = Path(package_map.ResolveUrl(model_url(url)))
-        except RuntimeError as error:
-            raise SetupError(f"{where}: field '{field}' cannot be resolved: {error}") from error
-        if not resolved.is_file():
-            raise SetupError(f"{where}: field '{field}': model file {url} not found "
-                             f"(resolved to {resolved})")
+    for field in ("hand_model", "object_model"):
+        check_model_file(getattr(setup, field), where, field)
 
 
 def check_model_bodies(setup: EstimationSetup, where: str) -> None:
     """The hand model has the body ``palm_body`` and the object model the body
     ``object_body`` (each model parsed alone); else the error names the field and lists the
     bodies the model has. A model file Drake cannot parse is an error naming its field."""
-    for field, model_field in (("palm_body", "hand_model"), ("object_body", "object_model")):
-        url, body = getattr(setup, model_field), getattr(setup, field)
-        try:
-            bodies = model_body_names(url)
-        except RuntimeError as error:
-            message = " ".join(str(error).split())
-            raise SetupError(f"{where}: field '{model_field}': {url} cannot be parsed: "
-                             f"{message}") from error
-        if body not in bodies:
-            raise SetupError(f"{where}: field '{field}' is {body!r}, which {model_field} {url} "
-                             f"does not have; its bodies are {', '.join(bodies)}")
+    for body_field, model_field in (("palm_body", "hand_model"),
+                                    ("object_body", "object_model")):
+        check_model_body(getattr(setup, model_field), getattr(setup, body_field), where,
+                         model_field, body_field)
+
+
+def check_model_file(url: str, where: str, field: str,
+                     error_type: type[Exception] = SetupError) -> None:
+    """The model ``url`` (or a path, from the current folder) of ``field`` resolves to an
+    existing file; else ``error_type`` naming ``where``, the field and the URL. Shared by
+    setups and scenarios."""
+    try:
+        resolved = Path(make_package_map().ResolveUrl(model_url(url)))
+    except RuntimeError as error:
+        raise error_type(f"{where}: field '{field}' cannot be resolved: "
+                         f"{' '.join(str(error).split())}") from error
+    if not resolved.is_file():
+        raise error_type(f"{where}: field '{field}': model file {url} not found "
+                         f"(resolved to {resolved})")
+
+
+def check_model_body(url: str, body: str, where: str, model_field: str, body_field: str,
+                     error_type: type[Exception] = SetupError) -> None:
+    """The model file ``url`` (field ``model_field``), parsed alone, has the body ``body``
+    (field ``body_field``); else ``error_type`` naming the field and listing the model's
+    bodies. A file Drake cannot parse is an error naming ``model_field``. Shared by setups
+    and scenarios."""
+    try:
+        bodies = model_body_names(url)
+    except RuntimeError as error:
+        message = " ".join(str(error).split())
+        raise error_type(f"{where}: field '{model_field}': {url} cannot be parsed: "
+                         f"{message}") from error
+    if body not in bodies:
+        raise error_type(f"{where}: field '{body_field}' is {body!r}, which {model_field} {url} "
+                         f"does not have; its bodies are {', '.join(bodies)}")
