@@ -22,6 +22,11 @@ from drake_inhand.sim.scenario import (
 )
 
 BOTTLE_URL = "package://drake_inhand_models/objects/bottle.sdf"
+# Joint targets within the Allegro's position limits (the thumb's rotation joint_12.0 starts
+# at 0.263 rad), in the order of ALLEGRO_JOINT_NAMES.
+OPEN = [0.0] * 12 + [1.3, 0.0, 0.0, 0.0]
+CLOSED = [0.0, 0.8, 1.3, 1.2] * 3 + [1.3, 0.6, 1.2, 1.2]
+HELD = [0.0, 0.7, 1.2, 1.1] * 3 + [1.3, 0.5, 1.1, 0.75]
 
 
 def valid_scenario():
@@ -40,9 +45,9 @@ def valid_scenario():
         grasp=GraspScript(
             joint_names=list(ALLEGRO_JOINT_NAMES),
             waypoints=[
-                Waypoint(phase="approach", time=0.0, q=[0.0] * 16),
-                Waypoint(phase="close", time=0.4, q=[0.1 * i for i in range(16)]),
-                Waypoint(phase="hold", time=1.0, q=[0.05 * i for i in range(16)]),
+                Waypoint(phase="approach", time=0.0, q=OPEN),
+                Waypoint(phase="close", time=0.4, q=CLOSED),
+                Waypoint(phase="hold", time=1.0, q=HELD),
             ],
         ),
     )

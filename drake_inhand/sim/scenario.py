@@ -3,7 +3,10 @@
 Follows Drake's ``examples/hardware_sim``: each field is commented above it, Drake's own
 configs are nested, and files load with ``yaml_load_typed``; an unknown key is an error that
 names the key and the file. Units are SI; angles in YAML are degrees only where the field name
-says ``_deg``.
+says ``_deg``. :func:`load_scenario` checks a file before anything is built from it: the YAML
+itself (``estimation.yaml_checks.read_yaml``), every value (:func:`validate_scenario`: finite,
+within its limit) and the models (:func:`check_models`: files, bodies, grasp joints and their
+limits), each failure one ScenarioError line naming the file and the field.
 """
 
 import copy
@@ -17,9 +20,16 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_inhand.estimation.estimator_config import EstimatorConfig
 from drake_inhand.model import resources
-from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
-from drake_inhand.model.setup import EstimationSetup, InitialEstimate, JointSensing
-from drake_inhand.model.typed_yaml import load_typed
+from drake_inhand.model.directives import joint_position_limits, model_url
+from drake_inhand.model.model_files import ALLEGRO_URL
+from drake_inhand.model.setup import (
+    EstimationSetup,
+    InitialEstimate,
+    JointSensing,
+    check_model_body,
+    check_model_file,
+)
+from drake_inhand.model.typed_yaml import fixed_pose, load_typed
 from drake_inhand.systems.sensors import JointSensorConfig
 from drake_inhand.systems.visualize import Camera
 
@@ -31,6 +41,11 @@ DIAGRAMS_DIR = resources.DIAGRAMS_DIR
 # Simulator contact models a scenario may use (Drake's MultibodyPlantConfig.contact_model).
 # Strict "hydroelastic" fails on the hand's rigid–rigid pairs (palm and thumb base).
 CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
+
+# Most waypoints a grasp script may have: over 1,000 times the shipped scripts' 4–8, or a
+# joint trajectory of 10 s at 1 kHz. An 800,000-waypoint file took minutes and GB before
+# failing; in a file, the size limit (estimation.yaml_checks.MAX_YAML_BYTES) bounds it first.
+MAX_WAYPOINTS = 10_000
 
 # Longest simulated duration (s) a run may ask for (scenario `duration`, `--duration`): over
 # 100 times the shipped scenarios' 2.5–4.5 s, and a run keeps every 1 ms sample in memory
@@ -47,7 +62,8 @@ def _default_plant_config() -> MultibodyPlantConfig:
 
 @dc.dataclass
 class HandConfig:
-    # Model file of the hand (package:// URL); its revolute joints are the measured joints.
+    # Model file of the hand (a URL, or a path relative to the scenario file's folder); its
+    # revolute joints are the measured joints.
     model: str = ALLEGRO_URL
     # Body that carries the palm frame P.
     palm_body: str = "palm_link"
@@ -60,7 +76,8 @@ class HandConfig:
 
 @dc.dataclass
 class ObjectConfig:
-    # Model file of the grasped object (package:// URL), one free body.
+    # Model file of the grasped object (a URL, or a path relative to the scenario file's
+    # folder), one free body.
     model: str = "package://drake_inhand_models/objects/bottle.sdf"
     # Name of the object's body; its body frame is the object frame O.
     body: str = "bottle"
@@ -88,14 +105,16 @@ class Waypoint:
     phase: str = "hold"
     # Time (s) at which the joints reach the targets.
     time: float = 0.0
-    # Joint targets (rad), in the order of GraspScript.joint_names.
+    # Joint targets (rad), in the order of GraspScript.joint_names, each within its joint's
+    # position limits in the hand model.
     q: list[float] = dc.field(default_factory=list)
 
 @dc.dataclass
 class GraspScript:
-    # Joints the targets are given for, by model joint name.
+    # Joints the targets are given for, by model joint name: every measured joint of the hand.
     joint_names: list[str] = dc.field(default_factory=list)
-    # Timed joint targets, interpolated linearly, held after the last one.
+    # Timed joint targets, interpolated linearly, held after the last one; at most
+    # MAX_WAYPOINTS.
     waypoints: list[Waypoint] = dc.field(default_factory=list)
 
 @dc.dataclass
@@ -118,7 +137,7 @@ class CameraConfig:
 class Scenario:
     # What the scenario shows, one sentence.
     description: str = ""
-    # Simulated duration (s).
+    # Simulated duration (s), at most MAX_DURATION.
     duration: float = 2.0
     # The simulator's plant: SAP, discrete steps of 1–5 ms.
     plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
@@ -140,7 +159,7 @@ def resolve_scenario_path(name_or_path: str) -> Path:
     """A scenario name in ``diagrams/`` (``power_grasp``) or a path to a YAML file."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml"):
-        if not path.is_file():
+        if not path.exists():
             raise ScenarioError(f"{path}: scenario file not found")
         return path
     candidate = DIAGRAMS_DIR / f"{name_or_path}.yaml"
@@ -160,34 +179,80 @@ def scenario_names() -> list[str]:
     return sorted(path.stem for path in diagrams_dir.glob("*.yaml"))
 
 def load_scenario(name_or_path: str) -> tuple[str, Scenario]:
-    """Loads and checks a scenario; returns (name, scenario). Errors name file and field."""
+    """Loads and checks a scenario; returns (name, scenario). A model given as a plain path
+    becomes the ``file://`` URL of its absolute path, a relative one taken from the scenario
+    file's folder. Raises ScenarioError naming the file and the field or line (module
+    docstring), before anything is built."""
     path = resolve_scenario_path(name_or_path)
     scenario = load_typed(Scenario, path, ScenarioError)
+    scenario.hand.model = model_url(scenario.hand.model, path.parent)
+    scenario.object.model = model_url(scenario.object.model, path.parent)
     validate_scenario(scenario, str(path))
-    check_model_files(scenario, str(path))
+    check_models(scenario, str(path))
     return path.stem, scenario
 
-def check_model_files(scenario: Scenario, where: str) -> None:
-    """Every model URL resolves to an existing file; else the error names field and URL."""
-    package_map = make_package_map()
-    for field, url in (("hand.model", scenario.hand.model),
-                       ("object.model", scenario.object.model)):
-        try:
-            resolved = Path(package_map.ResolveUrl(url))
-        except RuntimeError as error:
-            raise ScenarioError(f"{where}: field '{field}' cannot be resolved: {error}") from error
-        if not resolved.is_file():
-            raise ScenarioError(f"{where}: field '{field}': model file {url} not found "
-                                f"(resolved to {resolved})")
+def check_models(scenario: Scenario, where: str) -> None:
+    """The scenario's models as a setup's are checked (``model.setup.check_model_file``,
+    ``check_model_body``: the files exist and parse, and have the palm and object bodies),
+    and its grasp script against the hand: ``grasp.joint_names`` are the hand's measured
+    joints, every target within its joint's position limits. Raises ScenarioError naming
+    ``where`` and the field."""
+    hand, grasped = scenario.hand, scenario.object
+    check_model_file(hand.model, where, "hand.model", ScenarioError)
+    check_model_file(grasped.model, where, "object.model", ScenarioError)
+    check_model_body(hand.model, hand.palm_body, where, "hand.model", "hand.palm_body",
+                     ScenarioError)
+    check_model_body(grasped.model, grasped.body, where, "object.model", "object.body",
+                     ScenarioError)
+    try:
+        limits = joint_position_limits(hand.model, hand.palm_body)
+    except (RuntimeError, ValueError) as error:
+        raise ScenarioError(f"{where}: field 'hand.model': {hand.model} cannot be used: "
+                            f"{' '.join(str(error).split())}") from error
+    check_grasp_targets(scenario.grasp, limits, where)
+
+def check_grasp_targets(grasp: GraspScript, limits: dict[str, tuple[float, float]],
+                        where: str) -> None:
+    """``grasp.joint_names`` are the joints of ``limits`` (``model.directives.
+    joint_position_limits``: name -> (lower, upper) rad), and every waypoint's target is
+    within its joint's limits. Raises ScenarioError naming ``where`` and the field."""
+    model_joints = list(limits)
+    missing = [name for name in model_joints if name not in grasp.joint_names]
+    unknown = [name for name in grasp.joint_names if name not in limits]
+    _require(not missing and not unknown, where, "grasp.joint_names",
+             f"does not match the hand model: missing {missing}, unknown {unknown}; the "
+             f"model's joints are {model_joints}")
+    lower = np.array([limits[name][0] for name in grasp.joint_names])
+    upper = np.array([limits[name][1] for name in grasp.joint_names])
+    targets = np.array([waypoint.q for waypoint in grasp.waypoints], dtype=float)
+    outside = np.argwhere((targets < lower) | (targets > upper))
+    if len(outside):
+        i, j = outside[0]
+        raise ScenarioError(
+            f"{where}: field 'grasp.waypoints[{i}].q' sets {grasp.joint_names[j]} to "
+            f"{targets[i, j]:g} rad, outside its position limits [{lower[j]:g}, {upper[j]:g}] "
+            f"rad in the hand model")
 
 def _require(condition: bool, where: str, field: str, expected: str) -> None:
     if not condition:
         raise ScenarioError(f"{where}: field '{field}' {expected}")
 
+def _finite(values) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+def _require_vector3(values, where: str, field: str, unit: str) -> None:
+    _require(len(values) == 3 and _finite(values), where, field,
+             f"must be a finite 3-vector ({unit}), got {list(values)}")
+
 def validate_scenario(scenario: Scenario, where: str) -> None:
-    """Checks what the typed loader cannot; raises ScenarioError naming file and field."""
-    _require(np.isfinite(scenario.duration) and scenario.duration > 0, where, "duration",
-             f"must be a positive number of seconds, got {scenario.duration}")
+    """Checks what the typed loader cannot, without parsing a model: every number finite,
+    vectors of 3, poses fixed and finite (``model.typed_yaml.fixed_pose``), ``duration`` at
+    most :data:`MAX_DURATION`, at most :data:`MAX_WAYPOINTS` waypoints, the sensor's rate at
+    most ``systems.sensors.MAX_RATE_HZ``; raises ScenarioError naming ``where`` and the field.
+    """
+    _require(np.isfinite(scenario.duration) and 0 < scenario.duration <= MAX_DURATION, where,
+             "duration", f"must be a positive number of seconds up to {MAX_DURATION:g} (a run "
+             f"keeps ~1.5 MB per simulated second), got {scenario.duration}")
     step = scenario.plant_config.time_step
     _require(0.001 <= step <= 0.005, where, "plant_config.time_step",
              f"must be 1–5 ms for the SAP grasp to hold, got {step} s")
@@ -198,43 +263,58 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
              "plant_config.use_sampled_output_ports",
              "must be true: the sensor and truth samplers count on it to pair each sample "
              "with the plant state it belongs to")
-    _require(len(scenario.gravity_W) == 3, where, "gravity_W", "must have 3 entries")
+    _require_vector3(scenario.gravity_W, where, "gravity_W", "m/s²")
+    fixed_pose(scenario.hand.X_WP, where, "hand.X_WP", ScenarioError)
     _require(np.isfinite(scenario.hand.kp) and scenario.hand.kp > 0, where, "hand.kp",
              f"must be a finite gain > 0 N·m/rad, got {scenario.hand.kp}")
     _require(np.isfinite(scenario.hand.kd) and scenario.hand.kd >= 0, where, "hand.kd",
              f"must be a finite gain >= 0 N·m·s/rad, got {scenario.hand.kd}")
+    fixed_pose(scenario.object.X_PO, where, "object.X_PO", ScenarioError)
     axis = scenario.object.symmetry_axis_O
     _require(len(axis) in (0, 3), where, "object.symmetry_axis_O",
              f"must be empty or a 3-vector, got {axis}")
     if axis:
-        _require(abs(np.linalg.norm(axis) - 1.0) < 1e-6, where, "object.symmetry_axis_O",
-                 f"must be a unit vector, got {axis}")
+        _require(_finite(axis) and abs(np.linalg.norm(axis) - 1.0) < 1e-6, where,
+                 "object.symmetry_axis_O", f"must be a unit vector, got {axis}")
     vision = scenario.vision
-    for field in ("translation_error", "rotation_error_deg"):
-        _require(len(getattr(vision, field)) == 3, where, f"vision.{field}", "must have 3 entries")
-    _require(vision.sigma_translation > 0 and vision.sigma_rotation_deg > 0, where,
-             "vision.sigma_*", "must be positive")
+    _require_vector3(vision.translation_error, where, "vision.translation_error", "m")
+    _require_vector3(vision.rotation_error_deg, where, "vision.rotation_error_deg", "deg")
+    for field in ("sigma_translation", "sigma_rotation_deg"):
+        value = getattr(vision, field)
+        _require(np.isfinite(value) and value > 0, where, f"vision.{field}",
+                 f"must be positive and finite, got {value}")
+    camera = scenario.camera
+    _require_vector3(camera.position_P, where, "camera.position_P", "m")
+    _require_vector3(camera.target_P, where, "camera.target_P", "m")
+    _require(list(camera.position_P) != list(camera.target_P), where, "camera.target_P",
+             "must differ from camera.position_P (the camera looks from one to the other)")
     grasp = scenario.grasp
     _require(len(grasp.joint_names) > 0, where, "grasp.joint_names", "must list the joints")
     _require(len(set(grasp.joint_names)) == len(grasp.joint_names), where, "grasp.joint_names",
              "must not repeat a joint")
     _require(len(grasp.waypoints) > 0, where, "grasp.waypoints", "must have at least one entry")
+    _require(len(grasp.waypoints) <= MAX_WAYPOINTS, where, "grasp.waypoints",
+             f"has {len(grasp.waypoints)} entries; at most {MAX_WAYPOINTS} are allowed")
     phases = ("approach", "close", "hold", "manipulate", "release")
     previous_time = -np.inf
     for i, waypoint in enumerate(grasp.waypoints):
         field = f"grasp.waypoints[{i}]"
         _require(waypoint.phase in phases, where, f"{field}.phase",
                  f"must be one of {phases}, got '{waypoint.phase}'")
+        _require(np.isfinite(waypoint.time), where, f"{field}.time",
+                 f"must be a finite time (s), got {waypoint.time}")
         _require(waypoint.time > previous_time, where, f"{field}.time",
                  f"must be later than the waypoint before ({previous_time} s), got {waypoint.time}")
         _require(len(waypoint.q) == len(grasp.joint_names), where, f"{field}.q",
                  f"must have {len(grasp.joint_names)} entries (one per grasp.joint_names), "
                  f"got {len(waypoint.q)}")
-        _require(bool(np.all(np.isfinite(waypoint.q))), where, f"{field}.q", "must be finite")
+        _require(_finite(waypoint.q), where, f"{field}.q", f"must be finite, got {waypoint.q}")
         previous_time = waypoint.time
     support = scenario.support
-    _require(support.release_time >= 0 and support.ramp_duration >= 0, where,
-             "support.release_time/ramp_duration", "must be non-negative")
+    for field in ("release_time", "ramp_duration"):
+        value = getattr(support, field)
+        _require(np.isfinite(value) and value >= 0, where, f"support.{field}",
+                 f"must be a finite time >= 0 s, got {value}")
     try:
         scenario.sensor.validate(len(grasp.joint_names), where)
         scenario.estimator.validate(where)

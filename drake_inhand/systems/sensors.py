@@ -25,11 +25,18 @@ STAMP_TOLERANCE = 1e-7
 """A sample stamped t is visible from t − STAMP_TOLERANCE (s) on: event times meant to
 coincide (n·50 ms and k·1 ms) differ by round-off, far below any sample spacing."""
 
+MAX_RATE_HZ = 20_000.0
+"""Highest joint sensor rate (Hz) a configuration may ask for. The plant's state changes only
+at its steps (1–5 ms, sampled output ports), so samples above 1 kHz repeat; 20 kHz is far
+above a hand's joint sensors (hundreds of Hz to a few kHz), while each sample is a Python
+event to simulate: 1e9 Hz did not finish a simulated second in minutes."""
+
 @dc.dataclass
 class JointSensorConfig:
     """Noise, bias, quantisation and rate of the joint sensors (all SI units)."""
 
-    # Sampling rate of all joint channels, in Hz. Outputs are held between samples.
+    # Sampling rate of all joint channels, in Hz, at most MAX_RATE_HZ. Outputs are held
+    # between samples.
     rate_hz: float = 1000.0
 
     # Standard deviation of the white Gaussian noise on joint positions, in rad.
@@ -72,11 +79,14 @@ class JointSensorConfig:
         where : str
             Where the configuration came from (e.g. the scenario file), put at the start of
             every error message.
+
+        Every number must be finite, ``rate_hz`` in (0, :data:`MAX_RATE_HZ`] Hz.
         """
-        if not _is_finite_number(self.rate_hz) or self.rate_hz <= 0:
+        if not _is_finite_number(self.rate_hz) or not 0 < self.rate_hz <= MAX_RATE_HZ:
             raise ValueError(
-                f"{where}: sensor field 'rate_hz' is {self.rate_hz!r}; expected a finite "
-                "sampling rate > 0 Hz"
+                f"{where}: sensor field 'rate_hz' is {self.rate_hz!r}; expected a sampling "
+                f"rate > 0 and at most {MAX_RATE_HZ:g} Hz (the plant steps at 1–5 ms: faster "
+                "samples repeat, and each is an event to simulate)"
             )
         for name, unit in (
             ("sigma_q", "rad"),
