@@ -31,7 +31,7 @@ from drake_inhand.logs.open_log import open_log
 from drake_inhand.logs.trajectory_files import write_csv, write_tum
 from drake_inhand.model.directives import measured_joint_names
 from drake_inhand.model.setup import SetupError, load_setup
-from drake_inhand.sim.replay import prepare_log, run_replay
+from drake_inhand.sim.replay import prepare_log, replay_scenario_name, run_replay
 from drake_inhand.sim.scenario import (
     MAX_DURATION,
     ScenarioError,
@@ -154,7 +154,7 @@ def _replay(args, out: _Stdout) -> int:
         name, where = args.setup.stem, str(args.setup)
         source = setup = load_setup(args.setup)
     else:
-        scenario_name = args.scenario or log.scenario
+        scenario_name, log = replay_scenario_name(log, args.scenario)
         if not scenario_name:
             raise ValueError(f"{args.log}: the log does not name its hand and object; pass "
                              f"--setup FILE (an estimation setup) or --scenario NAME")
@@ -174,7 +174,7 @@ def _replay(args, out: _Stdout) -> int:
     # Indexed columns are the setup's joints in its order; the prepared log is in the model's.
     prepared = prepare_log(log, model_joints, joint_map,
                            str(args.joint_map) if args.joint_map else "joint map",
-                           input_joints=setup.joint_names)
+                           input_joints=setup.joint_names, period=setup.estimator.period)
     for warning in prepared.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     meshcat = start_meshcat() if (args.meshcat or args.html) else None
@@ -252,20 +252,27 @@ def _finish(args, out: _Stdout) -> int:
 
 
 def _print_estimator(out: _Stdout, est: dict, period: float) -> None:
+    """The summary's estimator keys against the truth; a log's truth may lack the initial
+    estimate (no "no tracking") or the true contacts (no contact scores)."""
     kind = "tilt" if "final_tilt_error_deg" in est else "orientation"
-    out.later(f"  estimator ({1e3 * period:g} ms period): final error "
-              f"{est['final_position_error_mm']:.1f} mm, "
-              f"{est['final_orientation_error_deg']:.1f} deg "
-              f"{kind}; no tracking {est['no_tracking_position_error_mm']:.1f} mm, "
-              f"{est['no_tracking_orientation_error_deg']:.1f} deg")
-    out.later(f"  contacts: F1 {est['contact_f1']:.2f} (precision "
-              f"{est['contact_precision']:.2f}, recall {est['contact_recall']:.2f}), "
-              f"{est['contacts_added']} added, {est['contacts_removed']} removed; NEES mean "
-              f"{est['nees_mean']:.1f} ({est['nees_dof']} dof); step "
-              f"{est['step_time_ms_median']:.2f} ms median; "
+    line = (f"  estimator ({1e3 * period:g} ms period): final error "
+            f"{est['final_position_error_mm']:.1f} mm, "
+            f"{est['final_orientation_error_deg']:.1f} deg {kind}")
+    if "no_tracking_position_error_mm" in est:
+        line += (f"; no tracking {est['no_tracking_position_error_mm']:.1f} mm, "
+                 f"{est['no_tracking_orientation_error_deg']:.1f} deg")
+    out.later(line)
+    scores = (f"F1 {est['contact_f1']:.2f} (precision {est['contact_precision']:.2f}, recall "
+              f"{est['contact_recall']:.2f}), " if "contact_f1" in est else "")
+    nees = (f"; NEES mean {est['nees_mean']:.1f} ({est['nees_dof']} dof)"
+            if "nees_mean" in est else "")
+    out.later(f"  contacts: {scores}{est['contacts_added']} added, {est['contacts_removed']} "
+              f"removed{nees}; step {est['step_time_ms_median']:.2f} ms median; "
               f"{est['rejected_samples']} samples rejected")
-    out.later(f"  truth inside the 3σ bands at {100 * est['inside_3sigma_fraction']:.0f} % of "
-              f"the steps; {est['replaced_readings']} position readings replaced as stuck")
+    if "inside_3sigma_fraction" in est:
+        out.later(f"  truth inside the 3σ bands at {100 * est['inside_3sigma_fraction']:.0f} % "
+                  f"of the steps; {est['replaced_readings']} position readings replaced as "
+                  "stuck")
 
 
 # --- Arguments: each checked by argparse, before anything is loaded -------------------------

@@ -37,7 +37,7 @@ def test_import_linter_contracts_hold():
 def test_the_contracts_fail_on_a_back_edge_and_on_a_cycle(tmp_path, edge):
     """The same contracts over a small package of the same layers, with one bad import."""
     package = tmp_path / "drake_inhand"
-    for layer in ("cli", "evaluation", "sim", "systems", "model", "logs", "estimation"):
+    for layer in _layer_names():
         (package / layer).mkdir(parents=True)
         (package / layer / "__init__.py").write_text("")
     (package / "__init__.py").write_text("")
@@ -99,12 +99,17 @@ def test_no_source_file_cites_the_design_outside_the_repository():
     assert not cited, f"files citing {outside}: {cited}"
 
 
-def test_the_synthetic_package_layout_matches_the_contract():
-    """The layers named in .importlinter are the package's subpackages (and cli)."""
+def _layer_names() -> set[str]:
+    """The layers named in .importlinter."""
     config = (ROOT / ".importlinter").read_text()
     layers = textwrap.dedent(config.split("layers =", 1)[1].split("\n\n", 1)[0])
-    named = {name.strip() for line in layers.splitlines() for name in line.split("|")
-             if name.strip()}
+    return {name.strip() for line in layers.splitlines() for name in line.split("|")
+            if name.strip()}
+
+
+def test_the_layers_of_the_contract_are_the_packages_subpackages():
+    """The layers named in .importlinter are the package's subpackages (and cli)."""
+    named = _layer_names()
     present = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()} | {"cli"}
     assert named == present
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from drake_inhand.cli import main
-from drake_inhand.estimation.yaml_checks import MAX_YAML_BYTES, MAX_YAML_NODES
+from drake_inhand.inputs.yaml_checks import MAX_YAML_BYTES, MAX_YAML_NODES
 from drake_inhand.logs.joint_map import load_joint_map
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.logs.writers import write_allegro_lcm_log

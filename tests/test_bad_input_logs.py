@@ -460,3 +460,27 @@ def test_another_scenario_than_the_log_names_is_a_warning(sample_log):
     assert "replaying it with" in by_file.warnings[0]
     _, unnamed = replay_scenario_name(dc.replace(log, scenario=""), "power_grasp")
     assert unnamed.warnings == []
+
+
+@pytest.mark.parametrize("missing", ["X_PO_init", "in_contact", "both"])
+def test_a_log_with_truth_but_no_initial_estimate_or_true_contacts_replays(tmp_path, capsys,
+                                                                         missing):
+    """The summary scores what the log's truth allows; the printout names only that."""
+    import dataclasses
+
+    from drake_inhand import cli
+    from drake_inhand.logs.native import load_native_log, save_native_log
+    from drake_inhand.model.resources import SAMPLE_LOG
+
+    log = load_native_log(SAMPLE_LOG)
+    cut = {"X_PO_init": None} if missing != "in_contact" else {}
+    if missing != "X_PO_init":
+        cut |= {"in_contact": None, "contact_link_names": []}
+    path = tmp_path / "partial_truth.npz"
+    save_native_log(path, dataclasses.replace(log, **cut))
+    assert cli.main(["replay", str(path), "--scenario", "power_grasp", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    assert "final error" in captured.out
+    assert ("no tracking" in captured.out) == (missing == "in_contact")
+    assert ("F1" in captured.out) == (missing == "X_PO_init")

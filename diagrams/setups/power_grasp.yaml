@@ -77,6 +77,8 @@ estimator:
   slip_distance: 0.02
   stuck_reading_threshold: 0.1
   stuck_reading_time_constant: 0.5
+  max_velocity_multiple: 10.0
+  max_torque_multiple: 10.0
   torque_input:
     kind: ''
     sign: 1.0

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from drake_inhand.estimation.yaml_checks import STRING_OR_INDEX_KEYS, read_yaml
+from drake_inhand.inputs.yaml_checks import STRING_OR_INDEX_KEYS, read_yaml
 from drake_inhand.logs.joint_log import JointLog
 
 

@@ -20,7 +20,7 @@ from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_dump, yaml_load_typed
 from pydrake.math import RigidTransform
 
-from drake_inhand.estimation.yaml_checks import one_line, read_yaml
+from drake_inhand.inputs.yaml_checks import one_line, read_yaml
 
 # What Drake's typed loader raises on data it refuses: RuntimeError, ValueError and TypeError
 # (wrong types and unknown keys), AssertionError (a list or scalar where a mapping of fields
