@@ -35,6 +35,7 @@ from drake_inhand.evaluation.evaluate import (
     run_all,
 )
 from drake_inhand.evaluation.long_run import format_long_run, long_run_verdict, run_long
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.sim.scenario import CONTACT_MODELS, scenario_names
 
 # Keys that measure the machine, not the estimator: left out of the determinism check.
@@ -243,8 +244,8 @@ def run_calibration(names, seeds, ks, *, processes=None, duration=None, progress
 
 def _write(out: Path, stem: str, data: dict, text: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{stem}.json").write_text(json.dumps(data, indent=2) + "\n")
-    (out / f"{stem}.md").write_text(text)
+    write_text_atomically((out / f"{stem}.json"), json.dumps(data, indent=2) + "\n")
+    write_text_atomically((out / f"{stem}.md"), text)
     print(text)
     print(f"wrote {out / f'{stem}.json'} and {out / f'{stem}.md'}")
 

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from drake_inhand.estimation.estimator_config import parse_override
 from drake_inhand.evaluation.bench_cases import calibration_scales
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.logs.native import save_native_log
 from drake_inhand.sim.scenario import (
     CONTACT_MODELS,
@@ -328,8 +329,7 @@ def main(argv=None) -> int:
 
 def write_medians_and_runs(path: Path, medians: dict, runs: list) -> None:
     """The JSON of a multi-seed command: its medians and every run, at ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"medians": medians, "runs": runs}, indent=2) + "\n")
+    write_text_atomically(path, json.dumps({"medians": medians, "runs": runs}, indent=2) + "\n")
     print(f"wrote {path}")
 
 

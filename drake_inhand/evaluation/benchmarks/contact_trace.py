@@ -29,6 +29,7 @@ from drake_inhand.estimation.metrics import object_frame_errors
 from drake_inhand.evaluation.bench_cases import FAULT_CASES
 from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.evaluate import RunJob, job_scenario
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, scenario_names
 from drake_inhand.sim.simulate import run_simulation
@@ -121,8 +122,7 @@ def main(argv=None) -> int:
     for row in rows:
         print(format_row(row))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"scenario": args.scenario, "seed": args.seed,
+        write_text_atomically(args.json, json.dumps({"scenario": args.scenario, "seed": args.seed,
                                          "fault": args.fault, "exact_start": args.exact_start,
                                          "rows": rows}, indent=1))
         print(f"numbers: {args.json}")

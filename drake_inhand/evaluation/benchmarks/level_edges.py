@@ -33,6 +33,7 @@ from drake_inhand.evaluation.evaluate import (
     run_all,
     simulated_with,
 )
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import CONTACT_MODELS, estimation_setup, scenario_names
 from drake_inhand.sim.simulate import run_simulation
@@ -136,8 +137,7 @@ def main(argv=None) -> int:
           f"{simulated_with(args.contact_model)}.")
     print(format_table(rows))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"table": rows, "runs": runs}, indent=1))
+        write_text_atomically(args.json, json.dumps({"table": rows, "runs": runs}, indent=1))
     return 0
 
 

@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.sim.scenario import load_scenario, scenario_names
 from drake_inhand.sim.simulate import run_simulation
 
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {"machine": machine, "repeats": args.repeats, "mode": mode,
                   "min_realtime_factor": MIN_REALTIME_FACTOR, "scenarios": results}
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        write_text_atomically(args.json, json.dumps(report, indent=2) + "\n")
         print(f"numbers: {args.json}")
     messages = failures(results)
     for message in messages:

@@ -24,6 +24,7 @@ import numpy as np
 from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
 from drake_inhand.logs import writers
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.logs.native import NativeLog, save_native_log
 from drake_inhand.logs.open_log import open_log
 from drake_inhand.model.directives import measured_joint_names
@@ -148,10 +149,9 @@ def main(argv=None) -> int:
               f"{r['import_and_replay_realtime_factor']:>17.1f} | "
               f"{r['step_time_ms_median']:.3f}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"machine": machine_info(), "scenario": args.scenario,
-                                         "minutes": args.minutes, "results": results},
-                                        indent=2) + "\n")
+        write_text_atomically(args.json, json.dumps({
+            "machine": machine_info(), "scenario": args.scenario, "minutes": args.minutes,
+            "results": results}, indent=2) + "\n")
         print(f"numbers: {args.json}")
     slow = [r["format"] for r in results if r["import_and_replay_realtime_factor"] < 1.0]
     if slow:

@@ -27,6 +27,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_inhand.evaluation.benchmarks import command_parser
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import estimation_setup, load_scenario, scenario_names
 from drake_inhand.sim.simulation import HAND, build_simulation
@@ -106,8 +107,8 @@ def main(argv=None) -> int:
     rows = sample(args.scenario, args.times)
     print(format_rows(rows))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"scenario": args.scenario, "rows": rows}, indent=1))
+        write_text_atomically(
+            args.json, json.dumps({"scenario": args.scenario, "rows": rows}, indent=1))
         print(f"numbers: {args.json}")
     return 0
 

@@ -44,6 +44,7 @@ from drake_inhand.estimation.filter_step import InHandFilter
 from drake_inhand.evaluation.benchmarks import coal_distances, command_parser
 from drake_inhand.evaluation.benchmarks.coal_distances import QueryRecorder, compare
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.model.estimator_model import EstimatorModel
 from drake_inhand.sim.scenario import (
     estimation_setup,
@@ -254,8 +255,7 @@ def main(argv=None) -> int:
     for r in results:
         print(format_result(r))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"machine": machine_info(), "results": results},
+        write_text_atomically(args.json, json.dumps({"machine": machine_info(), "results": results},
                                         indent=2) + "\n")
         print(f"numbers: {args.json}")
     return 0

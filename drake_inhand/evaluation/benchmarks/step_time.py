@@ -28,6 +28,7 @@ import numpy as np
 
 from drake_inhand.evaluation.benchmarks import command_parser
 from drake_inhand.evaluation.benchmarks.realtime import machine_info
+from drake_inhand.logs.atomic_files import write_text_atomically
 from drake_inhand.logs.joint_log import from_native
 from drake_inhand.sim.replay import prepare_log, run_replay
 from drake_inhand.sim.scenario import load_scenario
@@ -118,9 +119,9 @@ def main(argv=None) -> int:
             if r[key]:
                 print(f"  {key}: [{', '.join(f'{m:.3f}' for m in r[key])}]")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"machine": machine_info(), "target_ms": TARGET_MS,
-                                         "results": results}, indent=2) + "\n")
+        write_text_atomically(args.json, json.dumps({
+            "machine": machine_info(), "target_ms": TARGET_MS, "results": results},
+            indent=2) + "\n")
         print(f"numbers: {args.json}")
     slow = [f"{r['scenario']} ({where})" for r in results
             for where, key in (("loop", "step_time_ms_median"),
