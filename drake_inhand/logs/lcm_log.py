@@ -14,7 +14,9 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
+import lcm
 import numpy as np
+from drake import lcmt_allegro_status
 
 from drake_inhand.logs.joint_log import JointLog, monotonic_samples
 
@@ -40,9 +42,6 @@ def load_allegro_lcm_log(path, channel: str = DEFAULT_CHANNEL) -> JointLog:
     (the error lists the channels present) or messages that do not decode. A log cut off in
     its last event replays the complete events, with a warning.
     """
-    import lcm
-    from drake import lcmt_allegro_status
-
     path = Path(path)
     source = f"{path}, channel {channel}"
     if not path.is_file():

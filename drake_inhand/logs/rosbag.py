@@ -17,6 +17,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_typestore
 
 from drake_inhand.logs.joint_log import JointLog, monotonic_samples
 
@@ -38,9 +40,6 @@ def load_joint_state_bag(path, topic: str = DEFAULT_TOPIC, torque_kind: str | No
     Raises ValueError naming the file for a file rosbags cannot read, a missing topic (the
     error lists the topics present) or a topic of another message type.
     """
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.typesys import Stores, get_typestore
-
     path = Path(path)
     source = f"{path}, topic {topic}"
     if not path.exists():

@@ -9,7 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import lcm
 import numpy as np
+from drake import lcmt_allegro_status
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.typesys import Stores, get_typestore
 
 
 def joint_state_messages(t, names, q, v=None, tau=None, start_ns: int = 0):
@@ -31,14 +37,11 @@ def _stamp(nanoseconds: int):
 
 def write_ros1_bag(path: Path, messages, topic="/joint_states", record_times=None,
                    extra_topics=()):
-    from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
     store = get_typestore(Stores.ROS1_NOETIC)
     types = store.types
     JointState, Header, Time = (types["sensor_msgs/msg/JointState"],
                                 types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"])
-    with Writer(path) as writer:
+    with Ros1Writer(path) as writer:
         connection = writer.add_connection(topic, JointState.__msgtype__, typestore=store)
         for k, m in enumerate(messages):
             sec, nanosec = _stamp(m["stamp"])
@@ -57,15 +60,12 @@ def write_ros1_bag(path: Path, messages, topic="/joint_states", record_times=Non
 
 
 def write_ros2_bag(path: Path, messages, topic="/joint_states", storage="mcap"):
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
     store = get_typestore(Stores.ROS2_HUMBLE)
     types = store.types
     JointState, Header, Time = (types["sensor_msgs/msg/JointState"],
                                 types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"])
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Writer(path, version=8, storage_plugin=plugin) as writer:
+    with Ros2Writer(path, version=8, storage_plugin=plugin) as writer:
         connection = writer.add_connection(topic, JointState.__msgtype__, typestore=store)
         for k, m in enumerate(messages):
             sec, nanosec = _stamp(m["stamp"])
@@ -80,9 +80,6 @@ def write_ros2_bag(path: Path, messages, topic="/joint_states", storage="mcap"):
 def write_allegro_lcm_log(path: Path, t, q, v, tau, channel="ALLEGRO_STATUS",
                           num_joints=None, other_channels=()):
     """``num_joints`` (per message, optional) lets a message carry fewer joints."""
-    import lcm
-    from drake import lcmt_allegro_status
-
     log = lcm.EventLog(str(path), "w", overwrite=True)
     for k in range(len(t)):
         m = q.shape[1] if num_joints is None else num_joints[k]
