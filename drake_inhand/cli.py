@@ -196,7 +196,7 @@ def _replay(args, out: _Stdout) -> int:
         out.later(f"  final estimate p_PO = [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm with "
                   f"{int(estimate.diagnostics['num_contacts'][-1])} contacts; no truth in the "
                   f"log; {est['contacts_added']} contacts added, {est['contacts_removed']} "
-                  f"removed; {est['rejected_samples']} samples rejected; step "
+                  f"removed; {_rejected(est)}; step "
                   f"{est['step_time_ms_median']:.2f} ms median")
     # Each path is held for printing once its file is written (main prints at the end).
     if args.tum:
@@ -251,6 +251,12 @@ def _finish(args, out: _Stdout) -> int:
     return 0
 
 
+def _rejected(est: dict) -> str:
+    """The summary's rejected samples, with why the last one was rejected."""
+    why = est.get("last_rejected_sample", "")
+    return f"{est['rejected_samples']} samples rejected" + (f" (last: {why})" if why else "")
+
+
 def _print_estimator(out: _Stdout, est: dict, period: float) -> None:
     """The summary's estimator keys against the truth; a log's truth may lack the initial
     estimate (no "no tracking") or the true contacts (no contact scores)."""
@@ -268,7 +274,7 @@ def _print_estimator(out: _Stdout, est: dict, period: float) -> None:
             if "nees_mean" in est else "")
     out.later(f"  contacts: {scores}{est['contacts_added']} added, {est['contacts_removed']} "
               f"removed{nees}; step {est['step_time_ms_median']:.2f} ms median; "
-              f"{est['rejected_samples']} samples rejected")
+              f"{_rejected(est)}")
     if "inside_3sigma_fraction" in est:
         out.later(f"  truth inside the 3σ bands at {100 * est['inside_3sigma_fraction']:.0f} % "
                   f"of the steps; {est['replaced_readings']} position readings replaced as "

@@ -234,7 +234,7 @@ SCENARIO_CASES = {
     "an !AngleAxis that is no rotation": (
         _replace("rotation: !Rpy { deg: [-90.0, 0.0, 8.0] }",
                  "rotation: !AngleAxis { angle_deg: 10, axis: [0, 0, 0] }"),
-        ["object.X_PO", "not a rotation", "unit vector"]),
+        ["object.X_PO", "not a rotation", "non-zero"]),
     "a distribution for object.X_PO": (
         _replace("translation: [0.06, -0.01, 0.025]",
                  "translation: !UniformVector { min: [0, 0, 0], max: [0.1, 0.1, 0.1] }"),
@@ -258,9 +258,14 @@ SCENARIO_CASES = {
         _replace("q: [0.0, 0.8, 1.3, 1.2,  0.0, 0.8, 1.3, 1.2,  0.0, 0.8, 1.3, 1.2,  1.3, 0.6,",
                  "q: [0.0, 1.0e6, 1.3, 1.2,  0.0, 0.8, 1.3, 1.2,  0.0, 0.8, 1.3, 1.2,  1.3, 0.6,"),
         ["grasp.waypoints[2].q", "joint_1.0", "1e+06 rad", "limits [-0.196, 1.61]"]),
-    "a target just below a limit": (
-        _replace("1.3, 0.0, 0.0, 0.0]", "0.26, 0.0, 0.0, 0.0]"),
-        ["grasp.waypoints[0].q", "joint_12.0", "0.26 rad", "limits [0.263, 1.396]"]),
+    "a target well below a limit": (
+        _replace("1.3, 0.0, 0.0, 0.0]", "-0.3, 0.0, 0.0, 0.0]"),
+        ["grasp.waypoints[0].q", "joint_12.0", "-0.3 rad", "0.5 rad outside",
+         "limits [0.263, 1.396]"]),
+    "a rate and a duration that log too many samples": (
+        lambda text: _replace("duration: 2.5", "duration: 40.0")(
+            _replace("rate_hz: 1000.0", "rate_hz: 20000.0")(text)),
+        ["field 'duration'", "40 s at the sensor's 20000 Hz", "800000 samples"]),
     "an infinite waypoint time": (_replace("time: 2.5", "time: .inf"),
                                   ["grasp.waypoints[3].time", "finite"]),
     "a joint the hand does not have": (_replace("joint_15.0]", "thumb_tip]"),
@@ -279,6 +284,15 @@ SCENARIO_CASES = {
 def test_a_bad_scenario_value_is_one_line_naming_the_field(tmp_path, capsys, case):
     edit, fragments = SCENARIO_CASES[case]
     simulate(tmp_path, capsys, edit(SCENARIO.read_text()), *fragments)
+
+
+def test_a_duration_override_that_logs_too_many_samples_is_refused(tmp_path, capsys):
+    """--duration is checked against the scenario's sensor rate before the diagram is built:
+    600 s is allowed alone, but not at 20 kHz."""
+    path = write(tmp_path / "fast.yaml", _replace("rate_hz: 1000.0", "rate_hz: 20000.0")(
+        SCENARIO.read_text()))
+    refuse(capsys, ["simulate", str(path), "--duration", "600", "--quiet"], path,
+           "field 'duration'", "600 s at the sensor's 20000 Hz", "12000000 samples")
 
 
 def test_more_waypoints_than_the_limit_are_refused(tmp_path, capsys):

@@ -124,7 +124,7 @@ def test_a_header_declaring_a_huge_shape_is_refused_unread(tmp_path):
 
 def test_a_real_deflate_bomb_is_refused_by_its_ratio_in_constant_memory(tmp_path):
     """300 MiB of zeros deflate to 300 KiB (1000:1): under the 4 GiB total, but above
-    256 MiB, more than 100:1 is a bomb. Refused before the 300 MiB are inflated."""
+    256 MiB, more than 20:1 is a bomb. Refused before the 300 MiB are inflated."""
     path = tmp_path / "zeros.npz"
     count = 300 * 2**20 // 8
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as archive, \
@@ -140,13 +140,13 @@ def test_a_real_deflate_bomb_is_refused_by_its_ratio_in_constant_memory(tmp_path
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert_one_line(str(error.value), f"{path}: the archive", "key 't': 300.0 MiB",
-                    "compression ratio of", "more than 100:1 is refused unread as a zip bomb")
+                    "compression ratio of", "more than 20:1 is refused unread as a zip bomb")
     assert peak < 10 * 2**20
 
 
 def test_a_small_archive_of_constant_data_compresses_beyond_the_ratio_and_loads(tmp_path):
     """Below 256 MiB any ratio is accepted: 16 MiB of zeros (a still hand without noise,
-    all-False contact flags) compress far beyond 100:1 and are no bomb."""
+    all-False contact flags) compress far beyond 20:1 and are no bomb."""
     path = tmp_path / "still.npz"
     np.savez_compressed(path, t=np.arange(10.0), tau=np.zeros((2**17, 16)))
     with zipfile.ZipFile(path) as archive:

@@ -241,7 +241,11 @@ def test_a_replay_counts_implausible_samples_and_ends_where_the_clean_log_ends(
     clean_summary, clean_tum, _ = replay(clean_path, tmp_path, capsys, "clean")
     assert bad_path.read_bytes() == before  # the input is left as it was
     assert bad_summary["rejected_samples"] == 2 and clean_summary["rejected_samples"] == 0
-    assert "2 samples rejected" in bad_out
+    assert "2 samples rejected (last: t = " in bad_out
+    # The summary says why the last one was: the velocity beyond its bound, by joint.
+    why = bad_summary["last_rejected_sample"]
+    assert "v[" in why and "the model's velocity limit" in why, why
+    assert clean_summary["last_rejected_sample"] == ""
     # The TUM trajectory has a row per filter tick: the same rows, to the last pose.
     assert len(bad_tum) > 40 and bad_tum == clean_tum
     # ... and to the bit, through the library.

@@ -74,6 +74,8 @@ class FilterState:
     # source offers the same sample again, which is no new information.
     t_last_sample: float | None = None
     rejected_samples: int = 0
+    # Why the last rejected sample was rejected, with its stamp ("" before the first).
+    last_rejection: str = ""
     rejected_updates: int = 0
     consecutive_rejections: int = 0
     contacts_added: int = 0

@@ -158,18 +158,25 @@ class InHandFilter:
             for lib, count in zip(self._blas, threads, strict=True):
                 lib.set_num_threads(count)
 
+    @staticmethod
+    def reject(state: FilterState, reason: str) -> None:
+        """Counts a sample the filter cannot use; the estimate is kept as it is."""
+        state.rejected_samples += 1
+        state.last_rejection = reason
+
     def _step(self, state: FilterState, t: float, q, v, tau) -> None:
         last = state.t_last_sample
         if last is not None and t <= last:
-            state.rejected_samples += int(t < last or not np.isfinite(t))
+            if t < last or not np.isfinite(t):
+                self.reject(state, f"its stamp {t} s is before the last sample's ({last} s)")
             return
         if not np.isfinite(t):
-            state.rejected_samples += 1
+            self.reject(state, f"its stamp is {t}")
             return
         state.t_last_sample = t
         problem = self.sample_problem(q, v, tau)
         if problem:
-            state.rejected_samples += 1
+            self.reject(state, f"t = {t:.6g} s: {problem}")
             return
         v = np.asarray(v, dtype=float)
         dt = 0.0 if state.t_prev is None else max(t - state.t_prev, 0.0)

@@ -7,9 +7,9 @@ something other than a name (``on:`` is a bool), at most :data:`MAX_YAML_DEPTH` 
 nesting and :data:`MAX_YAML_NODES` nodes with aliases expanded. Each failure is one line of
 the caller's error type naming the file and the line.
 
-PyYAML only, no Drake and no model: it sits in the bottom layer (``inputs``) because ``model`` (scenarios
-and setups, through ``model.typed_yaml``) and ``logs`` (joint maps) both read such files and
-neither may import the other.
+PyYAML only, no Drake and no model: it sits in the bottom layer (``inputs``) because
+``model`` (scenarios and setups, through ``model.typed_yaml``) and ``logs`` (joint maps)
+both read such files and neither may import the other.
 """
 
 from __future__ import annotations

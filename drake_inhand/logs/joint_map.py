@@ -42,7 +42,7 @@ def load_joint_map(path) -> JointMap:
     model joint at most once; an integer index becomes its string (``0`` is ``"0"``).
 
     Raises FileNotFoundError for a missing file and ValueError (one line naming the file and
-    the line or field) for any other: the checks of ``estimation.yaml_checks.read_yaml``, any
+    the line or field) for any other: the checks of ``inputs.yaml_checks.read_yaml``, any
     other field, a ``joints`` that is not a mapping of names, a log joint given twice.
     """
     path = Path(path)

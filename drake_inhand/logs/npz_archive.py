@@ -38,11 +38,12 @@ so this allows logs of a few hours; loading, checking and replaying a log takes 
 multiple of its size in memory, which a larger declared size would put out of reach of an
 ordinary machine (a 33 MB zip bomb declares 32 GB)."""
 
-MAX_COMPRESSION_RATIO = 100.0
+MAX_COMPRESSION_RATIO = 20.0
 """Largest ratio of the archive's declared uncompressed size to its size on disk, above
 :data:`RATIO_FREE_BYTES`. Measurements (float64 with sensor noise) and strictly increasing
-stamps compress a few times at most; deflate's limit is ~1032:1, which only constant data
-reaches, and which is what a zip bomb is made of."""
+stamps compress a few times at most (the shipped sample log 1.45:1, the golden traces
+4.3:1); deflate's limit is ~1032:1, which only constant data reaches, and which is what a
+zip bomb is made of."""
 
 RATIO_FREE_BYTES = 256 * 2**20
 """Declared uncompressed total (bytes) up to which any compression ratio is accepted:

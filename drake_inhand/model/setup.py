@@ -20,6 +20,7 @@ from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform
 
 from drake_inhand.estimation.estimator_config import TORQUE_KINDS, EstimatorConfig
+from drake_inhand.inputs.yaml_checks import one_line
 from drake_inhand.model.directives import model_body_names, model_url
 from drake_inhand.model.model_files import ALLEGRO_URL, make_package_map
 from drake_inhand.model.typed_yaml import fixed_pose, load_typed
@@ -104,7 +105,8 @@ def _require(condition: bool, where: str, field: str, expected: str) -> None:
         raise SetupError(f"{where}: field '{field}' {expected}")
 
 
-def _finite(values) -> bool:
+def all_finite(values) -> bool:
+    """Every entry of ``values`` is a finite number."""
     return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
 
 
@@ -116,9 +118,9 @@ def validate_setup(setup: EstimationSetup, where: str) -> None:
     _require(len(axis) in (0, 3), where, "symmetry_axis_O",
              f"must be empty or a 3-vector, got {axis}")
     if axis:
-        _require(_finite(axis) and abs(np.linalg.norm(axis) - 1.0) < 1e-6, where,
+        _require(all_finite(axis) and abs(np.linalg.norm(axis) - 1.0) < 1e-6, where,
                  "symmetry_axis_O", f"must be a unit vector, got {axis}")
-    _require(len(setup.gravity_P) == 3 and _finite(setup.gravity_P), where, "gravity_P",
+    _require(len(setup.gravity_P) == 3 and all_finite(setup.gravity_P), where, "gravity_P",
              f"must be a finite 3-vector (m/s²), got {setup.gravity_P}")
     sensing = setup.sensing
     for field, unit in (("sigma_q", "rad"), ("sigma_tau", "N·m")):
@@ -184,7 +186,7 @@ def check_model_body(url: str, body: str, where: str, model_field: str, body_fie
     try:
         bodies = model_body_names(url)
     except RuntimeError as error:
-        message = " ".join(str(error).split())
+        message = one_line(error)
         raise error_type(f"{where}: field '{model_field}': {url} cannot be parsed: "
                          f"{message}") from error
     if body not in bodies:

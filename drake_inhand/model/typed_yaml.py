@@ -2,7 +2,7 @@
 ``yaml_load_typed``, with errors that name the file and the line or field (Drake's and
 PyYAML's own messages name neither, and several are tracebacks).
 
-:func:`load_typed` first runs the checks of ``estimation.yaml_checks.read_yaml`` (size,
+:func:`load_typed` first runs the checks of ``inputs.yaml_checks.read_yaml`` (size,
 encoding, syntax, duplicate keys, ``!!python`` tags, depth, aliases), then loads the checked
 text against a schema; :func:`fixed_pose` checks a schema ``Transform`` value before Drake
 sees it.
@@ -112,8 +112,8 @@ def find_bad_field(schema, data, prefix: str = "") -> str | None:
     return None
 
 
-# How far RᵀR of a pose's rotation may be from the identity: Rpy and unit-axis AngleAxis
-# give ~1e-16; an AngleAxis whose axis is not a unit vector gives no rotation at all.
+# How far RᵀR of a pose's rotation may be from the identity: Rpy and AngleAxis give ~1e-16
+# (Drake normalises an AngleAxis axis); a zero axis gives no rotation at all.
 ROTATION_TOLERANCE = 1e-9
 
 
@@ -122,7 +122,7 @@ def fixed_pose(transform: Transform, where: str, field: str,
     """The pose a schema ``Transform`` field gives, checked before Drake sees it: fixed (no
     distribution; Drake ends the process on one), without a ``base_frame`` (the field's
     frames are in its name), finite, and its rotation a rotation (an ``!AngleAxis`` axis must
-    be a unit vector). Raises ``error_type`` naming ``where`` and ``field``."""
+    be non-zero). Raises ``error_type`` naming ``where`` and ``field``."""
     def fail(detail: str):
         raise error_type(f"{where}: field '{field}' {detail}")
 
@@ -145,5 +145,5 @@ def fixed_pose(transform: Transform, where: str, field: str,
     error = np.abs(R.T @ R - np.eye(3)).max()
     if error > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
         fail(f"has rotation {rotation}, which is not a rotation (RᵀR differs from I by "
-             f"{error:.2g}); an !AngleAxis axis must be a unit vector")
+             f"{error:.2g}); an !AngleAxis axis must be non-zero")
     return X

@@ -165,9 +165,11 @@ def _shown(text: str, limit: int = 80) -> str:
 
 
 def _with_warnings(message: str, warnings: list[str]) -> str:
+    """One line: the error, then what else was found in the log (so that one run tells
+    everything wrong with it)."""
     if not warnings:
         return message
-    return message + "\nAlso found:\n" + "\n".join(f"  - {w}" for w in warnings)
+    return f"{message} (also found: {'; '.join(warnings)})"
 
 
 @dc.dataclass

@@ -4,7 +4,7 @@ Follows Drake's ``examples/hardware_sim``: each field is commented above it, Dra
 configs are nested, and files load with ``yaml_load_typed``; an unknown key is an error that
 names the key and the file. Units are SI; angles in YAML are degrees only where the field name
 says ``_deg``. :func:`load_scenario` checks a file before anything is built from it: the YAML
-itself (``estimation.yaml_checks.read_yaml``), every value (:func:`validate_scenario`: finite,
+itself (``inputs.yaml_checks.read_yaml``), every value (:func:`validate_scenario`: finite,
 within its limit) and the models (:func:`check_models`: files, bodies, grasp joints and their
 limits), each failure one ScenarioError line naming the file and the field.
 """
@@ -26,6 +26,7 @@ from drake_inhand.model.setup import (
     EstimationSetup,
     InitialEstimate,
     JointSensing,
+    all_finite,
     check_model_body,
     check_model_file,
 )
@@ -44,13 +45,20 @@ CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
 
 # Most waypoints a grasp script may have: over 1,000 times the shipped scripts' 4–8, or a
 # joint trajectory of 10 s at 1 kHz. An 800,000-waypoint file took minutes and GB before
-# failing; in a file, the size limit (estimation.yaml_checks.MAX_YAML_BYTES) bounds it first.
+# failing; in a file, the size limit (inputs.yaml_checks.MAX_YAML_BYTES) bounds it first.
 MAX_WAYPOINTS = 10_000
 
 # Longest simulated duration (s) a run may ask for (scenario `duration`, `--duration`): over
-# 100 times the shipped scenarios' 2.5–4.5 s, and a run keeps every 1 ms sample in memory
-# (~1.5 MB per simulated second, ~1 GB at this limit).
+# 100 times the shipped scenarios' 2.5–4.5 s.
 MAX_DURATION = 600.0
+# Most joint samples a run may log (the sensor's rate times the duration): 10 min at 1 kHz.
+# A run keeps every sample in memory, ~1.5 kB each, so this bounds it near 1 GB; at 20 kHz a
+# run took ~28 MB and 3 s of wall time per simulated second.
+MAX_SAMPLES = 600_000
+# How far (rad) a grasp target may lie beyond its joint's limit: a little beyond only presses
+# the joint against the limit, which the simulator enforces (an open hand's 0 rad is 0.26 rad
+# below the thumb's first joint's limit); far beyond is a typo or a value in degrees.
+GRASP_TARGET_MARGIN = 0.5
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
@@ -211,37 +219,51 @@ def check_models(scenario: Scenario, where: str) -> None:
                             f"{' '.join(str(error).split())}") from error
     check_grasp_targets(scenario.grasp, limits, where)
 
+def check_grasp_joint_names(grasp: GraspScript, model_joints: list[str], where: str) -> None:
+    """``grasp.joint_names`` are exactly the hand model's joints ``model_joints``; raises
+    ScenarioError naming ``where`` and the field."""
+    missing = [name for name in model_joints if name not in grasp.joint_names]
+    unknown = [name for name in grasp.joint_names if name not in model_joints]
+    _require(not missing and not unknown, where, "grasp.joint_names",
+             f"does not match the hand model: missing {missing}, unknown {unknown}; the "
+             f"model's joints are {model_joints}")
+
+
 def check_grasp_targets(grasp: GraspScript, limits: dict[str, tuple[float, float]],
                         where: str) -> None:
     """``grasp.joint_names`` are the joints of ``limits`` (``model.directives.
     joint_position_limits``: name -> (lower, upper) rad), and every waypoint's target is
-    within its joint's limits. Raises ScenarioError naming ``where`` and the field."""
-    model_joints = list(limits)
-    missing = [name for name in model_joints if name not in grasp.joint_names]
-    unknown = [name for name in grasp.joint_names if name not in limits]
-    _require(not missing and not unknown, where, "grasp.joint_names",
-             f"does not match the hand model: missing {missing}, unknown {unknown}; the "
-             f"model's joints are {model_joints}")
+    within its joint's limits widened by GRASP_TARGET_MARGIN. Raises ScenarioError naming
+    ``where`` and the field."""
+    check_grasp_joint_names(grasp, list(limits), where)
     lower = np.array([limits[name][0] for name in grasp.joint_names])
     upper = np.array([limits[name][1] for name in grasp.joint_names])
     targets = np.array([waypoint.q for waypoint in grasp.waypoints], dtype=float)
-    outside = np.argwhere((targets < lower) | (targets > upper))
+    outside = np.argwhere((targets < lower - GRASP_TARGET_MARGIN)
+                          | (targets > upper + GRASP_TARGET_MARGIN))
     if len(outside):
         i, j = outside[0]
         raise ScenarioError(
             f"{where}: field 'grasp.waypoints[{i}].q' sets {grasp.joint_names[j]} to "
-            f"{targets[i, j]:g} rad, outside its position limits [{lower[j]:g}, {upper[j]:g}] "
-            f"rad in the hand model")
+            f"{targets[i, j]:g} rad, more than {GRASP_TARGET_MARGIN:g} rad outside its "
+            f"position limits [{lower[j]:g}, {upper[j]:g}] rad in the hand model (radians, "
+            f"not degrees)")
+
+
+def check_run_size(rate_hz: float, duration: float, where: str, field: str = "duration"
+                   ) -> None:
+    """A run of ``duration`` s sampled at ``rate_hz`` logs at most MAX_SAMPLES samples;
+    raises ScenarioError naming ``where`` and ``field``."""
+    _require(rate_hz * duration <= MAX_SAMPLES, where, field,
+             f"is {duration:g} s at the sensor's {rate_hz:g} Hz: {rate_hz * duration:.0f} "
+             f"samples, more than a run may log ({MAX_SAMPLES}: 10 min at 1 kHz)")
 
 def _require(condition: bool, where: str, field: str, expected: str) -> None:
     if not condition:
         raise ScenarioError(f"{where}: field '{field}' {expected}")
 
-def _finite(values) -> bool:
-    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
-
 def _require_vector3(values, where: str, field: str, unit: str) -> None:
-    _require(len(values) == 3 and _finite(values), where, field,
+    _require(len(values) == 3 and all_finite(values), where, field,
              f"must be a finite 3-vector ({unit}), got {list(values)}")
 
 def validate_scenario(scenario: Scenario, where: str) -> None:
@@ -274,7 +296,7 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
     _require(len(axis) in (0, 3), where, "object.symmetry_axis_O",
              f"must be empty or a 3-vector, got {axis}")
     if axis:
-        _require(_finite(axis) and abs(np.linalg.norm(axis) - 1.0) < 1e-6, where,
+        _require(all_finite(axis) and abs(np.linalg.norm(axis) - 1.0) < 1e-6, where,
                  "object.symmetry_axis_O", f"must be a unit vector, got {axis}")
     vision = scenario.vision
     _require_vector3(vision.translation_error, where, "vision.translation_error", "m")
@@ -308,7 +330,7 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
         _require(len(waypoint.q) == len(grasp.joint_names), where, f"{field}.q",
                  f"must have {len(grasp.joint_names)} entries (one per grasp.joint_names), "
                  f"got {len(waypoint.q)}")
-        _require(_finite(waypoint.q), where, f"{field}.q", f"must be finite, got {waypoint.q}")
+        _require(all_finite(waypoint.q), where, f"{field}.q", f"must be finite, got {waypoint.q}")
         previous_time = waypoint.time
     support = scenario.support
     for field in ("release_time", "ramp_duration"):
@@ -320,6 +342,7 @@ def validate_scenario(scenario: Scenario, where: str) -> None:
         scenario.estimator.validate(where)
     except ValueError as error:
         raise ScenarioError(str(error)) from error
+    check_run_size(scenario.sensor.rate_hz, scenario.duration, where)
 
 
 def estimation_setup(scenario: Scenario, X_PO_init: RigidTransform | None = None

@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from drake_inhand.estimation import metrics
 from drake_inhand.logs.native import NativeLog
-from drake_inhand.sim.scenario import Scenario
+from drake_inhand.sim.scenario import MAX_DURATION, Scenario, check_run_size
 from drake_inhand.sim.simulation import build_simulation
 from drake_inhand.systems.estimator import DIAGNOSTICS
 from drake_inhand.systems.sensors import STAMP_TOLERANCE
@@ -63,8 +63,10 @@ def run_simulation(name: str, scenario: Scenario, *, seed: int = 0, duration: fl
     A Meshcat recording is made when ``html`` is given (``meshcat`` is then required).
     """
     duration = scenario.duration if duration is None else duration
-    if duration <= 0:
-        raise ValueError(f"duration must be positive, got {duration} s")
+    if not 0 < duration <= MAX_DURATION:
+        raise ValueError(f"duration must be positive and at most {MAX_DURATION:g} s, got "
+                         f"{duration} s")
+    check_run_size(scenario.sensor.rate_hz, duration, where)
     sim = build_simulation(scenario, seed=seed, meshcat=meshcat, where=where)
     # Just past the end: the updates due at `duration` run, so the estimator takes the last
     # sample (stamped `duration`) as a replay of the log does.
@@ -143,6 +145,8 @@ class EstimateLog:
     diagnostics: dict  # name -> (N,)
     link_is_felt: list
     link_names: list
+    # Why the last rejected sample was rejected ("" when none was).
+    last_rejection: str = ""
 
     @classmethod
     def from_loggers(cls, loggers, context, estimator) -> EstimateLog:
@@ -160,12 +164,13 @@ class EstimateLog:
         diagnostics = {name: data["diagnostics_vector"][:, i]
                        for i, name in enumerate(DIAGNOSTICS)}
         keep = np.flatnonzero(np.isfinite(diagnostics["time"]))
+        last_rejection = estimator.filter_state(estimator_context).last_rejection
         if len(keep) == 0:
             rejected = int(diagnostics["rejected_samples"][-1])
             raise NoEstimateError(
                 f"the estimator took no step: no tick of its period had a usable sample "
-                f"({rejected} rejected as NaN, infinite or implausible), so there is no "
-                f"estimate")
+                f"({rejected} rejected as NaN, infinite or implausible; the last: "
+                f"{last_rejection or 'none'}), so there is no estimate")
         # One row per filter step, its last: the logger publishes at its own period, and
         # samples rejected after the step are counted only in later rows of the same step.
         times = diagnostics["time"][keep]
@@ -179,7 +184,7 @@ class EstimateLog:
                    diagnostics={k: v[rows] for k, v in diagnostics.items()}
                    | {"step_time_s": estimator.step_timer.at(diagnostics["time"][rows])},
                    link_is_felt=list(estimator.link_is_felt),
-                   link_names=list(estimator.link_names))
+                   link_names=list(estimator.link_names), last_rejection=last_rejection)
 
     def summary(self, log, symmetry_axis_O, start_time: float = 0.0) -> dict:
         """The estimator keys of a run's summary against ``log`` (a NativeLog or JointLog);
@@ -191,7 +196,8 @@ class EstimateLog:
             self.t, self.X_PO, self.P_pose, self.in_contact, self.diagnostics["step_time_s"],
             last, truth_t=log.t - start_time, X_PO_true=log.X_PO_true,
             in_contact_true=log.in_contact, X_PO_init=log.X_PO_init, axis_O=symmetry_axis_O,
-            scored_links=np.array(self.link_is_felt), link_names=self.link_names)
+            scored_links=np.array(self.link_is_felt), link_names=self.link_names) | {
+                "last_rejected_sample": self.last_rejection}
 
 
 def progress_bar(duration: float, name: str, enabled: bool, unit: str = "sim s"):

@@ -36,7 +36,12 @@ from drake_inhand.model.directives import (
     hand_joints,
 )
 from drake_inhand.model.setup import EstimationSetup
-from drake_inhand.sim.scenario import Scenario, ScenarioError, estimation_setup
+from drake_inhand.sim.scenario import (
+    Scenario,
+    ScenarioError,
+    check_grasp_joint_names,
+    estimation_setup,
+)
 from drake_inhand.systems.estimate_visualizer import add_estimate_visualizer
 from drake_inhand.systems.estimator import InHandPoseEstimator, add_inhand_pose_estimator
 from drake_inhand.systems.sensors import JointSensorModel
@@ -48,12 +53,7 @@ from drake_inhand.systems.visualize import add_meshcat_visualizer
 def grasp_trajectory(scenario: Scenario, joint_names: list[str], where: str):
     """Piecewise-linear joint targets (model joint order) of the scenario's grasp script."""
     grasp = scenario.grasp
-    missing = [name for name in joint_names if name not in grasp.joint_names]
-    unknown = [name for name in grasp.joint_names if name not in joint_names]
-    if missing or unknown:
-        raise ScenarioError(
-            f"{where}: field 'grasp.joint_names' does not match the hand model: "
-            f"missing {missing}, unknown {unknown}; the model's joints are {joint_names}")
+    check_grasp_joint_names(grasp, joint_names, where)
     order = [grasp.joint_names.index(name) for name in joint_names]
     times = [waypoint.time for waypoint in grasp.waypoints]
     targets = np.array([np.asarray(waypoint.q)[order] for waypoint in grasp.waypoints]).T

@@ -122,9 +122,9 @@ def main(argv=None) -> int:
     for row in rows:
         print(format_row(row))
     if args.json:
-        write_text_atomically(args.json, json.dumps({"scenario": args.scenario, "seed": args.seed,
-                                         "fault": args.fault, "exact_start": args.exact_start,
-                                         "rows": rows}, indent=1))
+        write_text_atomically(args.json, json.dumps({
+            "scenario": args.scenario, "seed": args.seed, "fault": args.fault,
+            "exact_start": args.exact_start, "rows": rows}, indent=1))
         print(f"numbers: {args.json}")
     return 0
 

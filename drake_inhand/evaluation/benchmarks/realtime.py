@@ -134,7 +134,6 @@ def main(argv: list[str] | None = None) -> int:
                for name in args.scenarios]
     print(format_table(results))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {"machine": machine, "repeats": args.repeats, "mode": mode,
                   "min_realtime_factor": MIN_REALTIME_FACTOR, "scenarios": results}
         write_text_atomically(args.json, json.dumps(report, indent=2) + "\n")

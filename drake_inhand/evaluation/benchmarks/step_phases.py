@@ -255,8 +255,8 @@ def main(argv=None) -> int:
     for r in results:
         print(format_result(r))
     if args.json:
-        write_text_atomically(args.json, json.dumps({"machine": machine_info(), "results": results},
-                                        indent=2) + "\n")
+        write_text_atomically(args.json, json.dumps(
+            {"machine": machine_info(), "results": results}, indent=2) + "\n")
         print(f"numbers: {args.json}")
     return 0
 
