@@ -74,8 +74,6 @@ class FilterState:
     # source offers the same sample again, which is no new information.
     t_last_sample: float | None = None
     rejected_samples: int = 0
-    # Why the last rejected sample was rejected, with its stamp ("" before the first).
-    last_rejection: str = ""
     rejected_updates: int = 0
     consecutive_rejections: int = 0
     contacts_added: int = 0
@@ -84,6 +82,8 @@ class FilterState:
     nis: float = 0.0
     nis_dof: int = 0
     recent_events: list[ContactEvent] = dc.field(default_factory=list)
+    # Why the last rejected sample was rejected, with its stamp ("" before the first).
+    last_rejection: str = ""
 
     def __deepcopy__(self, memo) -> FilterState:
         # Drake clones the abstract state at every update, and copy.deepcopy of this tree
