@@ -50,22 +50,18 @@ def test_the_shipped_setup_file_is_what_the_generator_writes(name, written):
     assert yaml_dump_typed(load_setup(shipped)) == yaml_dump_typed(estimation_setup(scenario))
 
 
-def replay(log, tmp_path, capsys, *options) -> tuple[str, str]:
-    """Runs the replay command with the power grasp's setup file; (stdout, TUM text)."""
-    tum = tmp_path / "estimate.tum"
-    code = main(["replay", str(log), *options, "--quiet", "--tum", str(tum)])
+def replay(log, tmp_path, capsys, *options, output: str = "tum") -> tuple[str, str]:
+    """Runs the replay command; (stdout, the text of its ``output``: "tum", the trajectory,
+    or "csv", pose, σ, contacts and forces per step)."""
+    written = tmp_path / f"estimate.{output}"
+    code = main(["replay", str(log), *options, "--quiet", f"--{output}", str(written)])
     out, err = capsys.readouterr()
     assert code == 0, err
-    return out, tum.read_text()
+    return out, written.read_text()
 
 
 def replay_csv(log, tmp_path, capsys, *options) -> tuple[str, str]:
-    """Runs the replay command; (stdout, CSV text: pose, σ, contacts and forces per step)."""
-    csv = tmp_path / "estimate.csv"
-    code = main(["replay", str(log), *options, "--quiet", "--csv", str(csv)])
-    out, err = capsys.readouterr()
-    assert code == 0, err
-    return out, csv.read_text()
+    return replay(log, tmp_path, capsys, *options, output="csv")
 
 
 def test_replay_with_the_setup_of_a_scenario_estimates_as_the_scenario(tmp_path, capsys):
