@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import textwrap
@@ -152,6 +153,35 @@ def test_an_output_under_a_file_fails_before_the_run(tmp_path, capsys, no_run):
                          "--summary", "cannot create its folder")
 
 
+def test_a_failing_output_leaves_no_folder_made_for_an_earlier_one(tmp_path, capsys, no_run):
+    fails_before_the_run(["simulate", "fingertip_grasp", "--summary",
+                          str(tmp_path / "new" / "dir" / "s.json"), "--html", "/proc/x.html"],
+                         capsys, tmp_path, "--html /proc/x.html", "cannot write in /proc")
+
+
+def test_an_output_inside_the_bag_folder_fails_and_the_bag_stays(tmp_path, capsys, no_run):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    fails_before_the_run(["replay", str(bag), "--csv", str(bag / "metadata.yaml")], capsys,
+                         tmp_path, f"--csv {bag / 'metadata.yaml'}", f"inside the log {bag}")
+
+
+def test_a_summary_through_a_link_is_written_to_its_target_with_its_mode(tmp_path, capsys):
+    target = tmp_path / "real" / "s.json"
+    target.parent.mkdir()
+    target.write_text("an earlier summary")
+    target.chmod(0o600)
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    assert cli.main(["simulate", "fingertip_grasp", *SHORT_RUN, "--summary", str(link)]) == 0
+    assert f"summary: {link}" in capsys.readouterr().out
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert json.loads(target.read_text())["scenario"] == "fingertip_grasp"
+    assert stat.S_IMODE(target.stat().st_mode) == 0o600
+    assert sorted(path.name for path in target.parent.iterdir()) == ["s.json"]
+
+
 def test_two_outputs_on_one_path_fail_and_the_earlier_file_stays(tmp_path, capsys, no_run):
     same = tmp_path / "same.npz"
     same.write_bytes(b"an earlier log")
@@ -288,6 +318,30 @@ def test_stdout_piped_into_head_costs_no_file(tmp_path):
     assert result.returncode in (0, cli.EXIT_BROKEN_PIPE), result.stderr
     assert result.stdout == "f" and "Traceback" not in result.stderr, result.stderr
     assert load_native_log(log).scenario == "fingertip_grasp" and summary.is_file()
+
+
+def test_replay_csv_to_stdout_writes_the_csv_on_stdout(tmp_path):
+    result = subprocess.run(command("replay", str(SAMPLE_LOG), "--quiet", "--csv",
+                                    "/dev/stdout"), capture_output=True, text=True, cwd=ROOT,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("t_s,p_PO_x_m,"), result.stdout[:200]
+    assert result.stdout.endswith("  CSV: /dev/stdout\n"), result.stdout[-200:]
+
+
+def test_csv_to_stdout_redirected_into_a_file_fails_and_the_file_stays(tmp_path):
+    """`> out.csv` (here `>>`): /dev/stdout is the file; reopening it would truncate it."""
+    earlier = tmp_path / "out.csv"
+    earlier.write_text("earlier rows\n")
+    with open(earlier, "a") as stdout:
+        result = subprocess.run(command("replay", str(SAMPLE_LOG), "--quiet", "--csv",
+                                        "/dev/stdout"), stdout=stdout, stderr=subprocess.PIPE,
+                                text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert "--csv /dev/stdout: names an open descriptor" in result.stderr, result.stderr
+    assert earlier.read_text() == "earlier rows\n"
+    assert sorted(tmp_path.iterdir()) == [earlier] and Path("/dev/stdout").is_symlink()
 
 
 SIGTERM_DURING_SAVE = textwrap.dedent("""
