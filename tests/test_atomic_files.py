@@ -116,15 +116,22 @@ def read_all_in_a_thread(path: Path) -> tuple[threading.Thread, list]:
     return thread, received
 
 
-def test_a_named_pipe_is_accepted_and_written_in_place(tmp_path):
+@pytest.mark.parametrize("through_a_link", [False, True])
+def test_a_named_pipe_is_accepted_and_written_in_place(tmp_path, through_a_link):
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
-    check_output_paths({"--csv": fifo}, {})
+    target = fifo
+    if through_a_link:
+        target = tmp_path / "link.csv"
+        target.symlink_to(fifo)
+    check_output_paths({"--csv": target}, {})
     thread, received = read_all_in_a_thread(fifo)
-    write_text_atomically(fifo, "t_s,x\n0.0,1.0\n")
+    write_text_atomically(target, "t_s,x\n0.0,1.0\n")
     thread.join(timeout=10)
     assert received == [b"t_s,x\n0.0,1.0\n"]
-    assert stat.S_ISFIFO(fifo.lstat().st_mode) and sorted(tmp_path.iterdir()) == [fifo]
+    assert stat.S_ISFIFO(fifo.lstat().st_mode)
+    assert sorted(tmp_path.iterdir()) == sorted({fifo, target})
+    assert target.is_symlink() == through_a_link
 
 
 def test_a_terminal_is_accepted_and_written_in_place(tmp_path):
@@ -159,17 +166,6 @@ def test_a_socket_is_still_refused(tmp_path):
             check_output_paths({"--csv": path}, {})
     one_line(error, f"--csv {path}", "is not a regular file, a character device or a pipe")
 
-
-def test_a_link_to_a_pipe_is_written_in_place(tmp_path):
-    fifo = tmp_path / "fifo"
-    os.mkfifo(fifo)
-    link = tmp_path / "link.csv"
-    link.symlink_to(fifo)
-    check_output_paths({"--csv": link}, {})
-    thread, received = read_all_in_a_thread(fifo)
-    write_text_atomically(link, "row\n")
-    thread.join(timeout=10)
-    assert received == [b"row\n"] and link.is_symlink()
 
 
 # --- The check creates nothing ----------------------------------------------------------------
