@@ -76,3 +76,23 @@ def test_the_example_takes_a_ros2_bag_and_a_setup_as_arguments(tmp_path, capsys)
     assert "of grasp" in stdout
     assert_same_estimate(final_estimate(stdout), replayed_estimate(bag, tmp_path, capsys),
                          13, stdout)
+
+
+def test_the_readmes_quick_start_runs_as_written_from_another_folder(tmp_path):
+    """The README's Python block, run from a folder that is not the checkout, steps through
+    the whole sample log: the tick after its last sample included."""
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"```python\n(.*?)```", readme, re.S)
+    assert block, "README.md has no Python quick start"
+    script = tmp_path / "quick_start.py"
+    script.write_text(block.group(1) + "print('steps', estimator.filter_state(context).steps, "
+                      "'X_PO', X_PO.translation().tolist(), 'P', P_pose.shape)\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    result = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    steps = int(re.search(r"steps (\d+)", result.stdout).group(1))
+    log = open_log(resources.SAMPLE_LOG)
+    period = 0.05  # the shipped power-grasp setup's
+    assert steps == int(np.floor((log.t[-1] - log.t[0]) / period + 1e-9)) + 1
+    assert "P (6, 6)" in result.stdout
