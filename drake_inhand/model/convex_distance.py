@@ -7,10 +7,14 @@ they penetrate), here one compiled call answers every pair of a query
 
 A shape is the convex hull of its vertices inflated by a radius: a box is its 8 corners, a
 sphere its centre, a capsule its segment, a mesh (``Convex``, or ``Mesh``, which Drake's pair
-queries also take as its hull) its convex hull. A support point of a hull of many vertices is
-found by hill-climbing along its edges, which on a convex polytope ends at the maximum. Other
-shapes are not supported (``convex_set`` returns None). A pair whose cores penetrate without
-volume (two coincident sphere centres, say) reports failure, and the caller asks Drake.
+queries also take as its hull) its convex hull. A cylinder and an ellipsoid have no such exact
+form: they are polytopes a bounded distance off the surface (:func:`convex_set` states the
+bounds, ``CYLINDER_ERROR`` and ``ELLIPSOID_ERROR``), with their vertices pushed out so that
+the polytope lies as much outside the shape as inside. A support point of a hull of many
+vertices is found by hill-climbing along its edges, which on a convex polytope ends at the
+maximum. Other shapes (half spaces, say) are not supported (``convex_set`` returns None). A
+pair whose cores penetrate without volume (two coincident sphere centres, say) reports
+failure, and the caller asks Drake.
 
 A pair (A, B): the signed distance d (m, negative when penetrating), witness points a on A
 and b on B, and the unit normal n outward from A towards B, with b − a = d n.
@@ -23,11 +27,13 @@ the support functions and GJK/EPA of one pair.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 
 import numba
 import numpy as np
-from pydrake.geometry import Box, Capsule, Convex, Mesh, Sphere
+from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
 from pydrake.math import RigidTransform
+from scipy.spatial import ConvexHull
 
 from drake_inhand.model.gjk_epa import COMPUTED, FAILED, signed_distance, workspace
 
@@ -38,6 +44,44 @@ _SCAN_LIMIT = 32
 _SEED_DIRECTIONS = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
                              if (x, y, z) != (0, 0, 0)], dtype=float)
 _SEED_DIRECTIONS /= np.linalg.norm(_SEED_DIRECTIONS, axis=1)[:, None]
+
+# A cylinder's rings are regular polygons of this many vertices: the polygon with vertex
+# radius 2r/(1 + cos(π/N)) lies between the circles r ± r tan²(π/2N), so its error is
+# CYLINDER_ERROR · r, 1.93e-5 m at r = 5 cm (under the 0.02 mm asked of objects a hand holds).
+CYLINDER_SIDES = 80
+CYLINDER_ERROR = float(np.tan(np.pi / (2 * CYLINDER_SIDES)) ** 2)
+
+# An ellipsoid is a Fibonacci sphere of this many points scaled by its semi-axes; its error
+# (ELLIPSOID_ERROR · the largest semi-axis, below) is 4.7e-5 m at 5 cm, under the 0.05 mm
+# asked of objects a hand holds. More points cost hill-climbing steps on every query.
+ELLIPSOID_POINTS = 2000
+
+
+@functools.cache
+def _unit_sphere_polytope() -> tuple[np.ndarray, tuple[tuple[int, ...], ...], float]:
+    """A Fibonacci sphere of ELLIPSOID_POINTS points, pushed out so that its hull lies
+    between the spheres 1 ± e: the points (V, 3), their hull's edges as neighbours, and e.
+
+    The hull of points on the unit sphere lies between the spheres ρ and 1, ρ the least
+    distance of its faces' planes from the centre; scaled by 2/(1 + ρ) it lies between
+    1 ± (1 − ρ)/(1 + ρ)."""
+    i = np.arange(ELLIPSOID_POINTS) + 0.5
+    z = 1.0 - 2.0 * i / ELLIPSOID_POINTS
+    azimuth = np.pi * (1.0 + np.sqrt(5.0)) * i
+    ring = np.sqrt(1.0 - z * z)
+    points = np.column_stack([ring * np.cos(azimuth), ring * np.sin(azimuth), z])
+    hull = ConvexHull(points)
+    rho = float((-hull.equations[:, 3]).min())
+    neighbours = [set() for _ in points]
+    for a, b, c in hull.simplices:
+        neighbours[a].update((b, c))
+        neighbours[b].update((a, c))
+        neighbours[c].update((a, b))
+    return (points * (2.0 / (1.0 + rho)), tuple(tuple(sorted(int(j) for j in n))
+                                               for n in neighbours), (1.0 - rho) / (1.0 + rho))
+
+
+ELLIPSOID_ERROR = _unit_sphere_polytope()[2]
 
 
 @dc.dataclass(frozen=True)
@@ -56,7 +100,15 @@ class ConvexSet:
 
 
 def convex_set(shape, X_BG: RigidTransform) -> ConvexSet | None:
-    """The ConvexSet of a Drake shape posed at X_BG in its body B, or None if unsupported."""
+    """The ConvexSet of a Drake shape posed at X_BG in its body B, or None if unsupported.
+
+    Boxes, spheres, capsules and meshes' hulls are exact. A cylinder (radius r, length L,
+    axis z of its frame) is a prism of two regular CYLINDER_SIDES-gons at ±L/2, an ellipsoid
+    (semi-axes a, b, c) a scaled, pushed-out Fibonacci sphere (``_unit_sphere_polytope``);
+    each lies between the shape shrunk and grown by its error — CYLINDER_ERROR · r
+    (≤ 1.93e-5 m for r ≤ 5 cm), ELLIPSOID_ERROR · max(a, b, c) (≤ 4.7e-5 m for semi-axes
+    ≤ 5 cm) — so their support functions, and every signed distance to them (apart or
+    penetrating), are within that error of the exact shape's."""
     R, p = X_BG.rotation().matrix(), X_BG.translation()
 
     def made(vertices, radius, neighbours=()):
@@ -71,6 +123,23 @@ def convex_set(shape, X_BG: RigidTransform) -> ConvexSet | None:
     if isinstance(shape, Capsule):
         ends = np.array([[0.0, 0.0, -shape.length() / 2.0], [0.0, 0.0, shape.length() / 2.0]])
         return made(ends @ R.T + p, shape.radius())
+    if isinstance(shape, Cylinder):
+        n, r = CYLINDER_SIDES, shape.radius()
+        angle = 2.0 * np.pi * np.arange(n) / n
+        rim = 2.0 * r / (1.0 + np.cos(np.pi / n))
+        ring = np.column_stack([rim * np.cos(angle), rim * np.sin(angle), np.zeros(n)])
+        half = shape.length() / 2.0
+        vertices = np.concatenate([ring - [0.0, 0.0, half], ring + [0.0, 0.0, half]])
+        # Vertex k of the lower ring and n + k above it: each joined to its two ring
+        # neighbours and to its partner in the other ring, the prism's edges.
+        neighbours = tuple(tuple(sorted((base + (k + 1) % n, base + (k - 1) % n,
+                                         n - base + k)))
+                           for base in (0, n) for k in range(n))
+        return made(vertices @ R.T + p, 0.0, neighbours)
+    if isinstance(shape, Ellipsoid):
+        unit, neighbours, _ = _unit_sphere_polytope()
+        vertices = unit * [shape.a(), shape.b(), shape.c()]
+        return made(vertices @ R.T + p, 0.0, neighbours)
     if isinstance(shape, Convex | Mesh):
         hull = shape.GetConvexHull()
         vertices = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
