@@ -87,3 +87,21 @@ def test_coal_option_without_coal_stops_before_any_run(monkeypatch, capsys):
         step_phases.main(["--scenarios", "fingertip_grasp", "--coal"])
     assert stop.value.code == 2
     assert "--coal needs the coal package" in capsys.readouterr().err
+
+
+def test_the_object_distances_benchmark_compares_the_bottle_and_its_cylinder(tmp_path, capsys):
+    """A small run: the cylinder's model answers compiled (no fallback) with the links near
+    the bottle's, and the JSON holds what the table prints."""
+    import json
+
+    from drake_inhand.evaluation.benchmarks import object_distances
+
+    path = tmp_path / "object_distances.json"
+    assert object_distances.main(["--configurations", "3", "--passes", "1",
+                                  "--json", str(path)]) == 0
+    rows = json.loads(path.read_text())["rows"]
+    assert set(rows) == {"bottle", "cylinder", "cylinder through SceneGraph"}
+    assert rows["cylinder"]["fallbacks"] == 0 and rows["bottle"]["fallbacks"] == 0
+    assert rows["cylinder"]["links_near"] >= rows["bottle"]["links_near"] - 2
+    assert all(row["link_object_distances"] > 0 for row in rows.values())
+    assert "| cylinder |" in capsys.readouterr().out
