@@ -295,6 +295,18 @@ def test_curved_shapes_answer_as_the_exact_shapes(scene, pair):
     assert scene_graph_off <= 3
 
 
+def closing_hand(models, X_PO, closings):
+    """Sets every model to the object at X_PO and the hand closing: each joint at each of
+    ``closings`` (rad) plus 0.05 rad of noise (seeded); yields after each configuration."""
+    rng = np.random.default_rng(1)
+    m = models[0].num_joints
+    for closing in closings:
+        q = closing * np.ones(m) + rng.normal(scale=0.05, size=m)
+        for model in models:
+            model.set_configuration(q, X_PO)
+        yield q
+
+
 @pytest.mark.parametrize("name", ["power_grasp", "fingertip_grasp"])
 def test_the_model_answers_as_scene_graph(name):
     """The estimator's queries, compiled and through SceneGraph, on the scenario's own
@@ -303,13 +315,8 @@ def test_the_model_answers_as_scene_graph(name):
     setup = estimation_setup(scenario)
     compiled, reference = EstimatorModel(setup), EstimatorModel(setup, False)
     X_PO = scenario.object.X_PO.GetDeterministicValue()
-    rng = np.random.default_rng(1)
     compared = 0
-    for closing in np.linspace(0.0, 1.2, 7):
-        q = closing * np.ones(compiled.num_joints) + rng.normal(scale=0.05,
-                                                                 size=compiled.num_joints)
-        for model in (compiled, reference):
-            model.set_configuration(q, X_PO)
+    for _ in closing_hand((compiled, reference), X_PO, np.linspace(0.0, 1.2, 7)):
         near = compiled.link_object_distances(0.01)
         assert [d.link for d in near] == [d.link for d in reference.link_object_distances(0.01)]
         for ours, theirs in zip(near, reference.link_object_distances(0.01), strict=True):
@@ -354,13 +361,8 @@ def test_a_curved_object_is_compiled_and_answers_as_scene_graph(tmp_path, geomet
     compiled, reference = EstimatorModel(setup), EstimatorModel(setup, False)
     assert compiled._shapes is not None
     X_PO = scenario.object.X_PO.GetDeterministicValue()
-    rng = np.random.default_rng(1)
     compared = 0
-    for closing in np.linspace(0.3, 1.2, 6):
-        q = closing * np.ones(compiled.num_joints) + rng.normal(scale=0.05,
-                                                                 size=compiled.num_joints)
-        for model in (compiled, reference):
-            model.set_configuration(q, X_PO)
+    for _ in closing_hand((compiled, reference), X_PO, np.linspace(0.3, 1.2, 6)):
         near = compiled.link_object_distances(0.01)
         theirs = {d.link: d for d in reference.link_object_distances(0.01)}
         for ours in near:
